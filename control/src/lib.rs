@@ -1,0 +1,17 @@
+//! The pure heart of the servo stack: discrete LTI models, the models of the papers,
+//! setpoint profiles, the control laws and closed-loop simulation.
+//!
+//! No I/O, no threads, no clock: the same law object runs in the daemon's real-time loop,
+//! in [`sim::simulate`] and in tests. A law's `step` never allocates.
+
+pub mod any_law;
+pub mod ismc;
+pub mod law;
+pub mod lti;
+pub mod models;
+pub mod noise;
+pub mod profile;
+pub mod sim;
+pub mod stage;
+
+pub use law::{Law, LawOutput, Setpoint};

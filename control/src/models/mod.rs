@@ -1,0 +1,21 @@
+//! The models of the papers, read from the data files in `control/models/`.
+//!
+//! A daemon or emulator reads a model file from disk and hands the text to
+//! [`StageModelFile::from_json`]; the files shipped with the project are also compiled in
+//! ([`seed000`]) so examples and tests need no path.
+
+mod seed000;
+
+pub use seed000::{StageModelFile, StateSpaceData, seed000};
+
+/// A model file that cannot be used.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelError(pub String);
+
+impl std::fmt::Display for ModelError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for ModelError {}
