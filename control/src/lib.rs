@@ -5,6 +5,7 @@
 //! in [`sim::simulate`] and in tests. A law's `step` never allocates.
 
 pub mod any_law;
+pub mod fractional;
 pub mod ismc;
 pub mod law;
 pub mod lti;
@@ -12,6 +13,7 @@ pub mod models;
 pub mod noise;
 pub mod profile;
 pub mod sim;
+pub mod sta;
 pub mod stage;
 
 pub use law::{Law, LawOutput, Setpoint};
