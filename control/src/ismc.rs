@@ -13,9 +13,11 @@
 //! boundary layer dσ/dt = −(κ/m)σ − f_d/m as in (13).
 //! - ∫u_fb: backward Euler, I(k) = I(k−1) + ΔT · u_fb(k). C_fb is strictly proper, so u_fb(k)
 //!   is known before e(k) is used.
-//! - de/dt: selectable ([`Derivative`]); the backward difference (e(k) − e(k−1))/ΔT by
-//!   default. At the first sample after a reset the previous error is taken equal to the
-//!   current one, so enabling the law with an error does not kick.
+//! - de/dt: selectable ([`Derivative`]): the backward difference or the second-order
+//!   backward difference (BDF2, the default of [`crate::any_law::IsmcSpec`] because it admits
+//!   a larger κ/ε inside the boundary layer, see [`crate::ismc_stability`]). At the first
+//!   sample after a reset the previous errors are taken equal to the current one, so enabling
+//!   the law with an error does not kick.
 //!
 //! Modes: PD (the switching part off, κ = 0 in effect), PID (the linear branch κσ/ε
 //! everywhere, no saturation) and SMC (the saturation of (5)).

@@ -7,6 +7,7 @@
 pub mod any_law;
 pub mod fractional;
 pub mod ismc;
+pub mod ismc_stability;
 pub mod law;
 pub mod lti;
 pub mod models;
@@ -15,5 +16,6 @@ pub mod profile;
 pub mod sim;
 pub mod sta;
 pub mod stage;
+pub mod wafer_exchange;
 
 pub use law::{Law, LawOutput, Setpoint};

@@ -112,7 +112,8 @@ impl Profile for JerkLimitedMove {
     fn sample(&self, t_s: f64) -> Setpoint {
         let state = if t_s <= 0.0 {
             self.start[0]
-        } else if t_s >= self.t[7] {
+        } else if t_s >= self.t[7] - 1e-12 {
+            // (within rounding of the segment sums: land exactly on the target)
             self.start[7]
         } else {
             let i = (0..7).rev().find(|&i| t_s >= self.t[i]).unwrap_or(0);
@@ -147,6 +148,8 @@ impl<P: Profile> Scheduled<P> {
 
     /// First sample at which the profile is at rest at its end.
     pub fn end_k(&self) -> u64 {
-        self.start_k + (self.profile.duration_s() / self.period_s).ceil() as u64
+        // Less a hair, so that a duration of a whole number of periods is not rounded up by
+        // the last bit of its floating-point sum.
+        self.start_k + (self.profile.duration_s() / self.period_s - 1e-9).ceil() as u64
     }
 }

@@ -102,6 +102,11 @@ impl StageModelFile {
         DiscreteSs::from_sos(&self.controller.sos, self.period_s).expect("finite sections")
     }
 
+    /// The controller's second-order sections, rows [b0, b1, b2, a0, a1, a2].
+    pub fn controller_sections(&self) -> &[[f64; 6]] {
+        &self.controller.sos
+    }
+
     /// The plant for the sample loop.
     pub fn plant_fixed(&self) -> Result<FixedSs<8>, ModelError> {
         FixedSs::try_from(&self.plant()).map_err(|e| ModelError(format!("plant: {e}")))
