@@ -13,6 +13,8 @@ pub mod lti;
 pub mod models;
 pub mod noise;
 pub mod profile;
+pub mod scan;
+pub mod seed002_scan;
 pub mod sim;
 pub mod sta;
 pub mod stage;

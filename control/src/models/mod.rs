@@ -5,8 +5,10 @@
 //! ([`seed000`]) so examples and tests need no path.
 
 mod seed000;
+mod seed002;
 
 pub use seed000::{StageModelFile, StateSpaceData, seed000};
+pub use seed002::{Fig4, SEED002_JSON, Seed002, StepDisturbance, seed002};
 
 /// A model file that cannot be used.
 #[derive(Debug, Clone, PartialEq)]
