@@ -213,7 +213,7 @@ impl ValidScan {
                 tp_over_ts: 0.0,
             };
         }
-        let first_valid = ((1.0 - valid_fraction.clamp(0.0, 1.0)) * n as f64).floor() as usize;
+        let first_valid = ((1.0 - valid_fraction.clamp(0.0, 1.0)) * n as f64).round() as usize;
         let e_s_m = errors[first_valid.min(n - 1)..]
             .iter()
             .fold(0.0_f64, |m, e| m.max(e.abs()));
