@@ -1,0 +1,250 @@
+//! The emulator's configuration file: TOML, checked once here; an invalid value is refused
+//! with the file, the key and the reason.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// The file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FileConfig {
+    /// Axis the emulator serves.
+    pub axis: String,
+    /// The plant model.
+    pub plant: PlantSection,
+    /// Disturbances, noise and delay.
+    #[serde(default)]
+    pub stage: StageSection,
+    /// When commands stop.
+    #[serde(default)]
+    pub watchdog: WatchdogSection,
+    /// How the emulator waits for a command.
+    #[serde(default)]
+    pub poll: PollSection,
+    /// Faults to inject (tests).
+    #[serde(default)]
+    pub fault: Vec<FaultSection>,
+}
+
+/// Which plant.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSection {
+    /// `seed000` (the wafer stage of Heertjes & Vardar) or `seed002` (the linear-motor stage
+    /// of Kuang et al.).
+    pub model: String,
+    /// A model file to read instead of the shipped one (relative to the config file).
+    pub model_file: Option<PathBuf>,
+}
+
+/// A step signal.
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StepSection {
+    /// Switch-on time, s.
+    #[serde(default)]
+    pub at_s: f64,
+    /// Value after the switch.
+    pub value: f64,
+}
+
+/// Disturbances, noise and delay, as in `control::stage::StageConfig`.
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageSection {
+    /// Input force disturbance f_d, N.
+    pub force_disturbance_n: Option<StepSection>,
+    /// Output (measurement) disturbance d, m.
+    pub output_disturbance_m: Option<StepSection>,
+    /// Standard deviation of the measurement noise, m.
+    #[serde(default)]
+    pub noise_std_m: f64,
+    /// Seed of the noise.
+    #[serde(default)]
+    pub noise_seed: u64,
+    /// Extra actuator delay, samples.
+    #[serde(default)]
+    pub extra_delay: usize,
+}
+
+/// Command timeout.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WatchdogSection {
+    /// Cycles (periods of wall time) without the command of the current cycle after which
+    /// the plant gets zero force and the emulator clocks itself.
+    pub command_timeout_cycles: u64,
+}
+
+impl Default for WatchdogSection {
+    fn default() -> Self {
+        Self {
+            command_timeout_cycles: 50,
+        }
+    }
+}
+
+/// How to wait for the next command.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PollSection {
+    /// Busy-poll this long after publishing a sample, µs (a lockstep daemon answers within
+    /// a few µs; a realtime one a period later).
+    pub spin_us: u64,
+    /// Then sleep this long between polls, µs.
+    pub sleep_us: u64,
+}
+
+impl Default for PollSection {
+    fn default() -> Self {
+        Self {
+            spin_us: 50,
+            sleep_us: 10,
+        }
+    }
+}
+
+/// One injected fault.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultSection {
+    /// `drop`, `delay`, `nan`, `sequence` or `freeze`.
+    pub kind: FaultKind,
+    /// First sample it affects.
+    pub from_cycle: u64,
+    /// How many samples it affects (for `freeze`: how many periods the emulator hangs).
+    #[serde(default = "one")]
+    pub cycles: u64,
+    /// For `delay`: how late each sample is published, µs.
+    #[serde(default)]
+    pub delay_us: u64,
+}
+
+fn one() -> u64 {
+    1
+}
+
+/// What a fault does to a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FaultKind {
+    /// The sample is not published.
+    Drop,
+    /// The sample is published `delay_us` late.
+    Delay,
+    /// The position is NaN.
+    Nan,
+    /// The sample carries a wrong cycle number.
+    Sequence,
+    /// The emulator hangs (publishes and reads nothing) for `cycles` periods.
+    Freeze,
+}
+
+/// A config that cannot be used: one line with the file, the key and the reason.
+#[derive(Debug)]
+pub struct ConfigError(pub String);
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// The checked configuration.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// The file as written, all values checked.
+    pub file: FileConfig,
+    /// The model file's text (shipped or read from disk).
+    pub model_json: Option<String>,
+}
+
+/// Reads and checks a config file.
+pub fn load(path: &Path) -> Result<Config, ConfigError> {
+    let shown = path.display();
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ConfigError(format!("{shown}: cannot read: {e}")))?;
+    let file: FileConfig = toml::from_str(&text)
+        .map_err(|e| ConfigError(toml_error(&shown.to_string(), &text, &e)))?;
+    let bad = |key: &str, why: String| ConfigError(format!("{shown}: {key}: {why}"));
+    ipc_types::validate_axis(&file.axis).map_err(|e| bad("axis", e))?;
+    let model_json = match file.plant.model.as_str() {
+        "seed000" | "seed002" => match &file.plant.model_file {
+            Some(p) => {
+                let p = path.parent().unwrap_or(Path::new(".")).join(p);
+                Some(std::fs::read_to_string(&p).map_err(|e| {
+                    bad(
+                        "plant.model_file",
+                        format!("cannot read {}: {e}", p.display()),
+                    )
+                })?)
+            }
+            None => None,
+        },
+        other => {
+            return Err(bad(
+                "plant.model",
+                format!("unknown model {other:?}; expected \"seed000\" or \"seed002\""),
+            ));
+        }
+    };
+    let s = &file.stage;
+    if !(s.noise_std_m.is_finite() && s.noise_std_m >= 0.0) {
+        return Err(bad(
+            "stage.noise_std_m",
+            format!("must be finite and >= 0, got {}", s.noise_std_m),
+        ));
+    }
+    if s.extra_delay > control::stage::MAX_EXTRA_DELAY {
+        return Err(bad(
+            "stage.extra_delay",
+            format!(
+                "at most {} samples, got {}",
+                control::stage::MAX_EXTRA_DELAY,
+                s.extra_delay
+            ),
+        ));
+    }
+    for (key, st) in [
+        ("stage.force_disturbance_n", s.force_disturbance_n),
+        ("stage.output_disturbance_m", s.output_disturbance_m),
+    ] {
+        if let Some(st) = st {
+            if !(st.at_s.is_finite() && st.value.is_finite()) {
+                return Err(bad(key, "at_s and value must be finite".into()));
+            }
+        }
+    }
+    if file.watchdog.command_timeout_cycles == 0 {
+        return Err(bad(
+            "watchdog.command_timeout_cycles",
+            "must be at least 1".into(),
+        ));
+    }
+    if file.poll.sleep_us == 0 || file.poll.sleep_us > 10_000 {
+        return Err(bad(
+            "poll.sleep_us",
+            format!("must be 1..=10000, got {}", file.poll.sleep_us),
+        ));
+    }
+    for (i, f) in file.fault.iter().enumerate() {
+        if f.cycles == 0 {
+            return Err(bad(
+                &format!("fault[{i}].cycles"),
+                "must be at least 1".into(),
+            ));
+        }
+        if f.kind == FaultKind::Delay && f.delay_us == 0 {
+            return Err(bad(
+                &format!("fault[{i}].delay_us"),
+                "a delay fault needs delay_us > 0".into(),
+            ));
+        }
+    }
+    Ok(Config { file, model_json })
+}
+/// One line from a TOML error: file, line, the line's text and the reason.
+fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> String {
+    ipc_types::located_error(file, text, e.span().map(|s| s.start), e.message())
+}

@@ -1,0 +1,117 @@
+//! The emulated hardware: a `control::stage::Stage` (plant, disturbances, seeded noise,
+//! extra delay) behind the [`Hardware`] boundary, and the fault injector.
+
+use control::stage::{Disturbance, LinearPlant, Stage, StageConfig, Step};
+use ipc_types::EncoderSample;
+
+use crate::adapter::{Hardware, Publish, SampleFilter};
+use crate::config::{Config, FaultKind, FaultSection, StepSection};
+
+/// A stage of one of the papers.
+pub enum EmulatedStage {
+    /// Seed 000: the 8th-order wafer stage.
+    Wafer(Stage<LinearPlant<8>>),
+}
+
+impl EmulatedStage {
+    /// Builds the stage of `config`; returns it with its sample time in s.
+    pub fn build(config: &Config) -> Result<(Self, f64), String> {
+        let s = &config.file.stage;
+        let step = |st: Option<StepSection>| {
+            st.map(|st| Step {
+                at_s: st.at_s,
+                value: st.value,
+            })
+            .unwrap_or_default()
+        };
+        let stage_config = StageConfig {
+            disturbance: Disturbance {
+                force_n: step(s.force_disturbance_n),
+                output_m: step(s.output_disturbance_m),
+            },
+            noise_std_m: s.noise_std_m,
+            noise_seed: s.noise_seed,
+            extra_delay: s.extra_delay,
+            t0_s: 0.0,
+        };
+        match config.file.plant.model.as_str() {
+            "seed000" => {
+                let model = match &config.model_json {
+                    Some(text) => control::models::StageModelFile::from_json(text)
+                        .map_err(|e| format!("plant.model_file: {e}"))?,
+                    None => control::models::seed000(),
+                };
+                let plant = model
+                    .plant_fixed()
+                    .map_err(|e| format!("plant.model_file: {e}"))?;
+                let period = model.period_s();
+                Ok((
+                    EmulatedStage::Wafer(Stage::new(LinearPlant::new(plant), period, stage_config)),
+                    period,
+                ))
+            }
+            other => Err(format!(
+                "plant.model: {other:?} is not available in this build"
+            )),
+        }
+    }
+}
+
+impl Hardware for EmulatedStage {
+    fn read_position_m(&mut self) -> f64 {
+        match self {
+            EmulatedStage::Wafer(s) => s.measure().measured_m,
+        }
+    }
+
+    fn apply_force_n(&mut self, force_n: f64) {
+        match self {
+            EmulatedStage::Wafer(s) => s.apply(force_n),
+        }
+    }
+}
+
+/// Applies the configured faults to the samples in their cycle windows.
+pub struct FaultInjector {
+    faults: Vec<FaultSection>,
+    period_us: u64,
+}
+
+impl FaultInjector {
+    /// The faults of the config, for a plant of period `period_s`.
+    pub fn new(faults: Vec<FaultSection>, period_s: f64) -> Self {
+        Self {
+            faults,
+            period_us: (period_s * 1e6).round() as u64,
+        }
+    }
+}
+
+impl SampleFilter for FaultInjector {
+    fn filter(&mut self, mut sample: EncoderSample) -> Publish {
+        let k = sample.cycle;
+        for f in &self.faults {
+            let hit = match f.kind {
+                FaultKind::Freeze => k == f.from_cycle,
+                _ => k >= f.from_cycle && k < f.from_cycle + f.cycles,
+            };
+            if !hit {
+                continue;
+            }
+            return match f.kind {
+                FaultKind::Drop => Publish::Drop,
+                FaultKind::Delay => Publish::Late(sample, f.delay_us),
+                FaultKind::Nan => {
+                    sample.position_m = f64::NAN;
+                    Publish::Now(sample)
+                }
+                FaultKind::Sequence => {
+                    sample.cycle = k.wrapping_add(1_000_000);
+                    Publish::Now(sample)
+                }
+                FaultKind::Freeze => Publish::Freeze(sample, f.cycles * self.period_us),
+            };
+        }
+        Publish::Now(sample)
+    }
+}

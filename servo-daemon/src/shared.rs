@@ -1,0 +1,258 @@
+//! What the real-time loop and the control plane share, all lock-free: a mailbox of
+//! validated requests into the loop (taken at a cycle boundary), an acknowledgement, and
+//! telemetry atomics and histograms out of it.
+
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+
+use control::profile::MoveLimits;
+use crossbeam_queue::ArrayQueue;
+use ipc_types::{DurationStats, TraceSample};
+
+/// Trace samples the queue holds (a second of a 20 kHz loop, several ms of a lockstep one).
+pub const TRACE_QUEUE: usize = 1 << 15;
+
+/// A request the control plane has validated, for the loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LoopRequest {
+    /// Disabled → Enabled (refused without a good sample this cycle).
+    Enable,
+    /// → Disabled.
+    Disable,
+    /// A move from the current setpoint to `target_m` (refused unless Enabled and at rest).
+    Move {
+        /// Target, m.
+        target_m: f64,
+        /// Limits, checked.
+        limits: MoveLimits,
+    },
+    /// Faulted → Disabled.
+    ResetFault,
+}
+
+/// What the loop did with a request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Ack {
+    /// Done.
+    Done = 1,
+    /// Enable refused: no good encoder sample.
+    NoSample = 2,
+    /// Refused: the loop is Faulted (reset first).
+    Faulted = 3,
+    /// Move refused: not Enabled.
+    NotEnabled = 4,
+    /// Move refused: a move is in progress.
+    Busy = 5,
+    /// Reset refused: not Faulted.
+    NotFaulted = 6,
+}
+
+impl Ack {
+    /// From its number.
+    pub fn from_u32(v: u32) -> Self {
+        match v {
+            1 => Ack::Done,
+            2 => Ack::NoSample,
+            3 => Ack::Faulted,
+            4 => Ack::NotEnabled,
+            5 => Ack::Busy,
+            _ => Ack::NotFaulted,
+        }
+    }
+}
+
+/// 1 µs buckets up to 1 ms, then 100 µs buckets up to 100 ms, then one overflow bucket.
+const FINE: usize = 1000;
+const COARSE: usize = 990;
+const BUCKETS: usize = FINE + COARSE + 1;
+
+/// A histogram of durations that one thread records into and any thread reads.
+pub struct Histogram {
+    buckets: Box<[AtomicU64]>,
+    count: AtomicU64,
+    sum_ns: AtomicU64,
+    min_ns: AtomicU64,
+    max_ns: AtomicU64,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Self {
+            buckets: (0..BUCKETS).map(|_| AtomicU64::new(0)).collect(),
+            count: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
+            min_ns: AtomicU64::new(u64::MAX),
+            max_ns: AtomicU64::new(0),
+        }
+    }
+}
+
+impl Histogram {
+    /// Records one duration (no allocation, no lock).
+    #[inline]
+    pub fn record(&self, ns: u64) {
+        let us = ns / 1000;
+        let i = if us < FINE as u64 {
+            us as usize
+        } else {
+            (FINE + ((us - FINE as u64) / 100) as usize).min(BUCKETS - 1)
+        };
+        self.buckets[i].fetch_add(1, Ordering::Relaxed);
+        self.count.fetch_add(1, Ordering::Relaxed);
+        self.sum_ns.fetch_add(ns, Ordering::Relaxed);
+        self.min_ns.fetch_min(ns, Ordering::Relaxed);
+        self.max_ns.fetch_max(ns, Ordering::Relaxed);
+    }
+
+    fn bucket_upper_ns(i: usize) -> u64 {
+        if i < FINE {
+            (i as u64 + 1) * 1000
+        } else {
+            (FINE as u64 + (i - FINE + 1) as u64 * 100) * 1000
+        }
+    }
+
+    /// The summary (percentiles at bucket resolution, capped by the exact maximum).
+    pub fn stats(&self) -> DurationStats {
+        let count = self.count.load(Ordering::Relaxed);
+        if count == 0 {
+            return DurationStats::default();
+        }
+        let max = self.max_ns.load(Ordering::Relaxed);
+        let counts: Vec<u64> = self
+            .buckets
+            .iter()
+            .map(|b| b.load(Ordering::Relaxed))
+            .collect();
+        let total: u64 = counts.iter().sum();
+        let pct = |p: f64| {
+            let want = ((total as f64) * p).ceil().max(1.0) as u64;
+            let mut acc = 0;
+            for (i, c) in counts.iter().enumerate() {
+                acc += c;
+                if acc >= want {
+                    return Self::bucket_upper_ns(i).min(max);
+                }
+            }
+            max
+        };
+        DurationStats {
+            count,
+            min_ns: self.min_ns.load(Ordering::Relaxed),
+            mean_ns: self.sum_ns.load(Ordering::Relaxed) / count,
+            p50_ns: pct(0.5),
+            p99_ns: pct(0.99),
+            p999_ns: pct(0.999),
+            max_ns: max,
+        }
+    }
+}
+
+/// Telemetry of the loop: written by the loop (relaxed stores), read by the control plane.
+#[derive(Default)]
+pub struct Telemetry {
+    /// Current cycle.
+    pub cycle: AtomicU64,
+    /// Cycles run.
+    pub cycles: AtomicU64,
+    /// `ServoState`.
+    pub state: AtomicU32,
+    /// `FaultCause` of the last fault.
+    pub last_fault: AtomicU32,
+    /// Cycle of the last fault.
+    pub fault_cycle: AtomicU64,
+    /// Counters.
+    pub overruns: AtomicU64,
+    /// Cycles without a new sample.
+    pub missed: AtomicU64,
+    /// Stale samples.
+    pub late: AtomicU64,
+    /// Out-of-sequence samples.
+    pub out_of_sequence: AtomicU64,
+    /// Non-finite samples.
+    pub non_finite: AtomicU64,
+    /// Stale stream setpoints.
+    pub stale_setpoints: AtomicU64,
+    /// Trace samples dropped because the trace queue was full.
+    pub trace_dropped: AtomicU64,
+    /// Gains version.
+    pub gains_version: AtomicU64,
+    /// Last position, error and command (f64 bits).
+    pub position_m: AtomicU64,
+    /// Tracking error.
+    pub error_m: AtomicU64,
+    /// Command.
+    pub command_n: AtomicU64,
+    /// A move is in progress.
+    pub profile_active: AtomicBool,
+    /// Wake-up latency.
+    pub latency: Histogram,
+    /// Compute time.
+    pub compute: Histogram,
+    /// The loop thread's id (for tools that inspect it).
+    pub loop_tid: AtomicU64,
+}
+
+/// Everything shared.
+pub struct Shared {
+    /// Requests into the loop.
+    pub mailbox: ArrayQueue<(u64, LoopRequest)>,
+    /// Sequence number of the last request the loop handled.
+    pub ack_seq: AtomicU64,
+    /// Its [`Ack`].
+    pub ack: AtomicU32,
+    /// The cycle it took effect at.
+    pub ack_cycle: AtomicU64,
+    /// Telemetry.
+    pub tele: Telemetry,
+    /// Trace samples from the loop to the trace thread.
+    pub trace: ArrayQueue<TraceSample>,
+    /// Set to stop the loop (signal or shutdown request).
+    pub stop: &'static AtomicBool,
+}
+
+impl Shared {
+    /// Empty.
+    pub fn new(stop: &'static AtomicBool) -> Self {
+        Self {
+            mailbox: ArrayQueue::new(16),
+            ack_seq: AtomicU64::new(0),
+            ack: AtomicU32::new(0),
+            ack_cycle: AtomicU64::new(0),
+            tele: Telemetry::default(),
+            trace: ArrayQueue::new(TRACE_QUEUE),
+            stop,
+        }
+    }
+}
+
+/// Stores an f64 into an atomic.
+#[inline]
+pub fn store_f64(a: &AtomicU64, v: f64) {
+    a.store(v.to_bits(), Ordering::Relaxed);
+}
+
+/// Loads an f64 from an atomic.
+pub fn load_f64(a: &AtomicU64) -> f64 {
+    f64::from_bits(a.load(Ordering::Relaxed))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_percentiles_fall_in_the_right_buckets() {
+        let h = Histogram::default();
+        for i in 0..1000u64 {
+            h.record(i * 1000 + 500);
+        }
+        h.record(5_000_000);
+        let s = h.stats();
+        assert_eq!(s.count, 1001);
+        assert_eq!(s.min_ns, 500);
+        assert_eq!(s.max_ns, 5_000_000);
+        assert!((499_000..=501_000).contains(&s.p50_ns), "{s:?}");
+        assert!((989_000..=991_000).contains(&s.p99_ns), "{s:?}");
+    }
+}
