@@ -7,6 +7,7 @@
 pub mod any_law;
 pub mod fractional;
 pub mod ismc;
+pub mod ismc_gradient;
 pub mod ismc_stability;
 pub mod law;
 pub mod lti;
@@ -15,6 +16,7 @@ pub mod noise;
 pub mod profile;
 pub mod scan;
 pub mod seed002_scan;
+pub mod self_tuning;
 pub mod sim;
 pub mod sta;
 pub mod stage;

@@ -1,0 +1,237 @@
+//! Gauss-Newton self-tuning of (κ, ε) (seed 000, eq. 24, as corrected in `models/seed000.md`).
+//!
+//! p_{k+1} = p_k − β (PᵀP)⁻¹ Pᵀ e, P = [∂e/∂κ ∂e/∂ε] over the window. The printed (24) has
+//! + and would step uphill. PᵀP is formed in scaled coordinates (each parameter divided by
+//! its current size, κ floored at 1 N) because κ ~ 100 N and ε ~ 0.005 m/s differ by 10⁴;
+//! when it is still ill-conditioned (σ never leaves the boundary layer, so only κ/ε
+//! matters and the columns of P are parallel) a Levenberg-Marquardt step is taken instead
+//! (footnote 1). Every step is projected into the bounds, and a step is accepted only if
+//! the experiment it leads to lowers J; otherwise the tuner goes back to the best gains
+//! and halves β.
+
+use serde::Serialize;
+
+use crate::ismc::IsmcGains;
+use crate::ismc_gradient::ErrorGradients;
+
+/// Where the tuner may put the gains.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GainBounds {
+    /// Smallest κ, N (≥ 0).
+    pub kappa_min: f64,
+    /// Largest κ, N.
+    pub kappa_max: f64,
+    /// Smallest ε, m/s (> 0).
+    pub eps_min: f64,
+    /// Largest ε, m/s.
+    pub eps_max: f64,
+}
+
+impl Default for GainBounds {
+    /// Fig. 5's axes: κ ∈ [0, 150], ε ∈ [0.001, 0.02].
+    fn default() -> Self {
+        Self { kappa_min: 0.0, kappa_max: 150.0, eps_min: 0.001, eps_max: 0.02 }
+    }
+}
+
+impl GainBounds {
+    /// The nearest gains inside the bounds.
+    pub fn project(&self, kappa: f64, eps: f64) -> IsmcGains {
+        IsmcGains { kappa: kappa.clamp(self.kappa_min, self.kappa_max), eps: eps.clamp(self.eps_min, self.eps_max) }
+    }
+}
+
+/// Tuning parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TunerConfig {
+    /// β, the damping of (24), 0 < β ≤ 1 (0.4 in the paper).
+    pub beta: f64,
+    /// Above this condition number of the scaled PᵀP, Levenberg-Marquardt.
+    pub max_condition: f64,
+    /// μ = lm_damping · trace(PᵀP)/2 added to the diagonal in a Levenberg-Marquardt step.
+    pub lm_damping: f64,
+    /// Largest change of either gain in one undamped step (before β), relative to its current
+    /// size: a trust region, because J is rough where the loop chatters (κ/ε past the boundary-layer limit)
+    /// and the linearised error predicts only locally there.
+    pub max_relative_step: f64,
+    /// Bounds on the gains.
+    pub bounds: GainBounds,
+}
+
+impl Default for TunerConfig {
+    fn default() -> Self {
+        Self { beta: 0.4, max_condition: 1e8, lm_damping: 1e-2, max_relative_step: 0.5, bounds: GainBounds::default() }
+    }
+}
+
+/// Which kind of step was computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepKind {
+    /// Gauss-Newton.
+    GaussNewton,
+    /// Levenberg-Marquardt (PᵀP ill-conditioned).
+    LevenbergMarquardt,
+}
+
+/// One computed update.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Update {
+    /// The gains to try next (inside the bounds).
+    pub gains: IsmcGains,
+    /// What kind of step.
+    pub kind: StepKind,
+    /// Condition number of the scaled PᵀP.
+    pub condition: f64,
+}
+
+/// One Gauss-Newton (or Levenberg-Marquardt) update from the gains an experiment ran with,
+/// its windowed error and the error gradients.
+pub fn update(gains: IsmcGains, e: &[f64], grads: &ErrorGradients, beta: f64, cfg: &TunerConfig) -> Update {
+    let scale = [gains.kappa.abs().max(1.0), gains.eps];
+    let (mut h, mut g) = ([[0.0; 2]; 2], [0.0; 2]);
+    for ((&ek, &pk), &pe) in e.iter().zip(&grads.de_dkappa).zip(&grads.de_deps) {
+        let p = [pk * scale[0], pe * scale[1]];
+        for i in 0..2 {
+            g[i] += p[i] * ek;
+            for j in 0..2 {
+                h[i][j] += p[i] * p[j];
+            }
+        }
+    }
+    // Eigenvalues of the symmetric 2×2 PᵀP.
+    let (tr, det) = (h[0][0] + h[1][1], h[0][0] * h[1][1] - h[0][1] * h[1][0]);
+    let disc = (0.25 * tr * tr - det).max(0.0).sqrt();
+    let (l_max, l_min) = (0.5 * tr + disc, 0.5 * tr - disc);
+    let condition = if l_min > 0.0 { l_max / l_min } else { f64::INFINITY };
+    let kind = if condition <= cfg.max_condition { StepKind::GaussNewton } else { StepKind::LevenbergMarquardt };
+    if kind == StepKind::LevenbergMarquardt {
+        let mu = cfg.lm_damping * 0.5 * tr;
+        h[0][0] += mu;
+        h[1][1] += mu;
+    }
+    let det = h[0][0] * h[1][1] - h[0][1] * h[1][0];
+    if !(det > 0.0 && det.is_finite()) {
+        // No information in the gradients (e.g. PD mode): stay.
+        return Update { gains, kind, condition };
+    }
+    let mut step = [(h[1][1] * g[0] - h[0][1] * g[1]) / det, (-h[1][0] * g[0] + h[0][0] * g[1]) / det];
+    // The full step, clipped to the trust region, then damped by β: a rejection halves both.
+    let largest = step[0].abs().max(step[1].abs());
+    let clip = if largest > cfg.max_relative_step { cfg.max_relative_step / largest } else { 1.0 };
+    step = step.map(|x| -beta * clip * x);
+    // A coordinate that leaves the bounds is held on its bound, and the other one takes the
+    // damped 1-D Gauss-Newton step of the linearised error with that held change included,
+    // instead of being clipped with the rest of a step that was aimed elsewhere.
+    let current = [gains.kappa, gains.eps];
+    let (lo, hi) = (
+        [cfg.bounds.kappa_min, cfg.bounds.eps_min],
+        [cfg.bounds.kappa_max, cfg.bounds.eps_max],
+    );
+    for held in 0..2 {
+        let target = current[held] + scale[held] * step[held];
+        if target < lo[held] || target > hi[held] {
+            let free = 1 - held;
+            let d_held = (target.clamp(lo[held], hi[held]) - current[held]) / scale[held];
+            step[held] = d_held;
+            step[free] = if h[free][free] > 0.0 {
+                -beta * (g[free] + h[free][held] * d_held) / h[free][free]
+            } else {
+                0.0
+            };
+        }
+    }
+    let next = cfg.bounds.project(current[0] + scale[0] * step[0], current[1] + scale[1] * step[1]);
+    Update { gains: next, kind, condition }
+}
+
+/// Whether the gains just tried became the new best.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// J went down (or this was the first experiment): stepped from here.
+    Accepted,
+    /// J did not go down: back to the best gains with β halved.
+    Rejected,
+}
+
+/// One row of the iteration table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Iteration {
+    /// Iteration number, from 0.
+    pub k: usize,
+    /// The gains the experiment ran with.
+    pub tried: IsmcGains,
+    /// J = Σ e² over the window, m².
+    pub cost: f64,
+    /// Accepted or rejected.
+    pub verdict: Verdict,
+    /// The gains for the next experiment.
+    pub next: IsmcGains,
+    /// The kind of the step to `next`.
+    pub kind: StepKind,
+    /// β used for that step.
+    pub beta: f64,
+    /// Condition number of the scaled PᵀP.
+    pub condition: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Best {
+    gains: IsmcGains,
+    cost: f64,
+    e: Vec<f64>,
+    grads: ErrorGradients,
+}
+
+/// The self-tuning loop as a state machine: it is told what each experiment measured and
+/// says what to try next. The experiments (simulated, or on the machine over IPC) are the
+/// caller's.
+#[derive(Debug, Clone)]
+pub struct SelfTuner {
+    cfg: TunerConfig,
+    beta: f64,
+    best: Option<Best>,
+    k: usize,
+}
+
+impl SelfTuner {
+    /// A tuner that has seen nothing yet.
+    pub fn new(cfg: TunerConfig) -> Self {
+        Self { cfg, beta: cfg.beta, best: None, k: 0 }
+    }
+
+    /// The best gains seen so far and their cost.
+    pub fn best(&self) -> Option<(IsmcGains, f64)> {
+        self.best.as_ref().map(|b| (b.gains, b.cost))
+    }
+
+    /// Takes the result of the experiment run with `tried` and returns the iteration row,
+    /// whose `next` is the gains for the next experiment.
+    pub fn observe(&mut self, tried: IsmcGains, e: &[f64], grads: ErrorGradients) -> Iteration {
+        let cost: f64 = e.iter().map(|x| x * x).sum();
+        let improved = self.best.as_ref().is_none_or(|b| cost < b.cost);
+        let verdict = if improved {
+            self.beta = self.cfg.beta;
+            self.best = Some(Best { gains: tried, cost, e: e.to_vec(), grads });
+            Verdict::Accepted
+        } else {
+            self.beta *= 0.5;
+            Verdict::Rejected
+        };
+        let best = self.best.as_ref().expect("set above");
+        let up = update(best.gains, &best.e, &best.grads, self.beta, &self.cfg);
+        let row = Iteration {
+            k: self.k,
+            tried,
+            cost,
+            verdict,
+            next: up.gains,
+            kind: up.kind,
+            beta: self.beta,
+            condition: up.condition,
+        };
+        self.k += 1;
+        row
+    }
+}
