@@ -118,6 +118,18 @@ impl FullMemoryGl {
         self.scale * sum
     }
 
+    /// Appends `past` to the history without evaluating any output, so a benchmark or a
+    /// test can stand at sample 10⁶ without paying the O(n²) of getting there.
+    pub fn preload(&mut self, past: &[f64]) {
+        self.history.extend_from_slice(past);
+    }
+
+    /// Drops the history back to its first `samples` inputs, so a benchmark can time the
+    /// step at one fixed run length over and over.
+    pub fn rewind(&mut self, samples: usize) {
+        self.history.truncate(samples);
+    }
+
     /// Forgets the past.
     pub fn reset(&mut self) {
         self.history.clear();
