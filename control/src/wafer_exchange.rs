@@ -123,3 +123,32 @@ impl WaferExchange {
         self.schedule(period_s).at(k)
     }
 }
+
+/// Self-tuning of an SMC-mode ISMC in simulation: each iteration runs the experiment with
+/// the gains the tuner proposes and feeds it the windowed error and the forward gradients.
+/// The machine-in-the-loop tuner does the same with the daemon's trace instead of a run.
+pub fn tune_in_simulation(
+    model: &StageModelFile,
+    exp: &WaferExchange,
+    spec: crate::any_law::IsmcSpec,
+    iterations: usize,
+    cfg: crate::self_tuning::TunerConfig,
+) -> Result<Vec<crate::self_tuning::Iteration>, crate::lti::LtiError> {
+    use crate::ismc::IsmcGains;
+    use crate::ismc_gradient::{SensitivityModel, gradients_forward};
+    let sm = SensitivityModel::new(model, spec.derivative)?;
+    let mut tuner = crate::self_tuning::SelfTuner::new(cfg);
+    let mut gains = IsmcGains::new(spec.kappa, spec.eps).map_err(|e| crate::lti::LtiError(e.0))?;
+    let mut rows = Vec::with_capacity(iterations);
+    for _ in 0..iterations {
+        let mut law = crate::any_law::IsmcSpec { kappa: gains.kappa, eps: gains.eps, ..spec }
+            .build(model)
+            .map_err(|e| crate::lti::LtiError(e.0))?;
+        let run = exp.run(model, &mut law);
+        let grads = gradients_forward(&sm, &run.trace.sliding, gains, spec.mode, run.window_start..run.window_end);
+        let row = tuner.observe(gains, run.window_error(), grads);
+        gains = row.next;
+        rows.push(row);
+    }
+    Ok(rows)
+}

@@ -117,3 +117,18 @@ fn a_worse_experiment_is_rejected_and_beta_halved_from_the_best() {
     // Half the step from the same best point.
     assert!(((second.next.kappa - g0.kappa) - 0.5 * (first.next.kappa - g0.kappa)).abs() < 1e-9);
 }
+
+#[test]
+fn tuning_the_wafer_exchange_in_simulation_lowers_the_cost() {
+    use control::any_law::IsmcSpec;
+    use control::ismc::{Derivative, IsmcMode};
+    use control::models::seed000;
+    use control::wafer_exchange::{WaferExchange, tune_in_simulation};
+    let spec = IsmcSpec { mode: IsmcMode::Smc, kappa: 140.0, eps: 0.015, ff_delay: 3, derivative: Derivative::Bdf2 };
+    let rows = tune_in_simulation(&seed000(), &WaferExchange::default(), spec, 15, TunerConfig::default()).unwrap();
+    let accepted: Vec<f64> = rows.iter().filter(|r| r.verdict == Verdict::Accepted).map(|r| r.cost).collect();
+    assert!(accepted.windows(2).all(|w| w[1] < w[0]), "accepted costs must fall: {accepted:?}");
+    assert!(accepted.last().unwrap() < &(0.6 * accepted[0]), "{accepted:?}");
+    let b = GainBounds::default();
+    assert!(rows.iter().all(|r| (b.kappa_min..=b.kappa_max).contains(&r.next.kappa) && (b.eps_min..=b.eps_max).contains(&r.next.eps)));
+}
