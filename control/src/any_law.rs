@@ -32,8 +32,11 @@ fn default_ff_delay() -> usize {
     3
 }
 
+/// BDF2 by default: with the plain backward difference the loop inside the boundary layer
+/// is unstable above κ/ε ≈ 18.6e3 N·s/m on the seed-000 models, below the paper's own
+/// κ/ε = 2e4 of Fig. 6; BDF2 moves the limit to ≈ 23.2e3 (see `ismc_stability`).
 fn default_derivative() -> Derivative {
-    Derivative::Backward
+    Derivative::Bdf2
 }
 
 impl IsmcSpec {
@@ -52,9 +55,6 @@ impl IsmcSpec {
     }
 }
 
-/// Any law of this crate.
-#[derive(Debug, Clone, PartialEq)]
-pub enum AnyLaw {
 /// CGSTA (seed 002, Section 4): linear surface s = ė + k2 e, Φ1 = |s|^{1/2} sgn s, constant
 /// gains, feedforward.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -247,26 +247,29 @@ impl LawSpec {
     }
 }
 
-    /// Integral sliding mode control (seed 000).
+/// Any law of this crate.
 // Held by value in the real-time loop: a box would put the law behind a pointer for the
 // sake of the small variants.
 #[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnyLaw {
+    /// Integral sliding mode control (seed 000).
     Ismc(Ismc),
-}
-
-impl AnyLaw {
     /// A super-twisting law of seed 002 (CGSTA, LVGSTA, FCGSTA, PFVSTA, IFVSTA).
     Sta(SuperTwisting),
     /// The variable-gain PID of seed 002.
     Vgpid(Vgpid),
+}
+
+impl AnyLaw {
     /// The ISMC gains, if this law has them.
     pub fn ismc_gains(&self) -> Option<IsmcGains> {
         match self {
             AnyLaw::Ismc(l) => Some(l.gains()),
+            AnyLaw::Sta(_) | AnyLaw::Vgpid(_) => None,
         }
     }
 
-            AnyLaw::Sta(_) | AnyLaw::Vgpid(_) => None,
     /// Sets the ISMC gains; refused for a law that has none.
     pub fn set_ismc_gains(&mut self, gains: IsmcGains) -> Result<(), GainsError> {
         match self {
@@ -274,28 +277,28 @@ impl AnyLaw {
                 l.set_gains(gains);
                 Ok(())
             }
-        }
-    }
-}
             AnyLaw::Sta(_) | AnyLaw::Vgpid(_) => {
                 Err(GainsError("this law has no ISMC gains (kappa, eps)".into()))
             }
+        }
+    }
+}
 
 impl Law for AnyLaw {
     #[inline]
     fn step(&mut self, setpoint: &Setpoint, measured_m: f64) -> LawOutput {
         match self {
             AnyLaw::Ismc(l) => l.step(setpoint, measured_m),
+            AnyLaw::Sta(l) => l.step(setpoint, measured_m),
+            AnyLaw::Vgpid(l) => l.step(setpoint, measured_m),
         }
     }
 
-            AnyLaw::Sta(l) => l.step(setpoint, measured_m),
-            AnyLaw::Vgpid(l) => l.step(setpoint, measured_m),
     fn reset(&mut self) {
         match self {
             AnyLaw::Ismc(l) => l.reset(),
+            AnyLaw::Sta(l) => l.reset(),
+            AnyLaw::Vgpid(l) => l.reset(),
         }
     }
 }
-            AnyLaw::Sta(l) => l.reset(),
-            AnyLaw::Vgpid(l) => l.reset(),

@@ -267,11 +267,20 @@ impl StreamingGl {
         let leaving = self.ring[slot];
         self.ring[slot] = x;
         self.newest = slot;
-        let mut tail = 0.0;
-        for ((s, l), c) in self.state.iter_mut().zip(&self.lambda).zip(&self.coef) {
-            *s = l * *s + leaving;
-            tail += c * *s;
+        // Four partial sums break the dependency chain of one long reduction.
+        let mut tail = [0.0; 4];
+        let lanes = self
+            .state
+            .chunks_mut(4)
+            .zip(self.lambda.chunks(4))
+            .zip(self.coef.chunks(4));
+        for ((s, l), c) in lanes {
+            for i in 0..s.len() {
+                s[i] = l[i] * s[i] + leaving;
+                tail[i] += c[i] * s[i];
+            }
         }
+        let tail = (tail[0] + tail[1]) + (tail[2] + tail[3]);
         // ring[newest − j] holds x_{n−j}; split the circular walk in two straight runs.
         let (newer, older) = self.ring.split_at(slot + 1);
         let head_sum: f64 = newer

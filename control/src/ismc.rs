@@ -63,17 +63,10 @@ pub struct IsmcGains {
     pub eps: f64,
 }
 
-/// Gains that cannot be used.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GainsError(pub String);
-
-impl std::fmt::Display for GainsError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for GainsError {}
+crate::error::message_error!(
+    /// Gains that cannot be used.
+    GainsError
+);
 
 impl IsmcGains {
     /// Checks κ finite and ≥ 0, ε finite and > 0.

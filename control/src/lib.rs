@@ -4,6 +4,8 @@
 //! No I/O, no threads, no clock: the same law object runs in the daemon's real-time loop,
 //! in [`sim::simulate`] and in tests. A law's `step` never allocates.
 
+mod error;
+
 pub mod any_law;
 pub mod fractional;
 pub mod ismc;

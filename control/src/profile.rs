@@ -23,17 +23,10 @@ pub struct MoveLimits {
     pub jerk_mps3: f64,
 }
 
-/// Why a move cannot be planned.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ProfileError(pub String);
-
-impl std::fmt::Display for ProfileError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for ProfileError {}
+crate::error::message_error!(
+    /// Why a move cannot be planned.
+    ProfileError
+);
 
 /// A jerk-limited (third-order, seven-segment) point-to-point move: jerk ±J, then constant
 /// acceleration, then cruise, mirrored for the stop. Short moves drop the cruise and, if

@@ -11,7 +11,7 @@ const GAMMA_2_25: f64 = 1.133_003_096_319_346;
 
 /// Relative error of the full-memory GL integral of order `mu` of `x(t)` against the closed
 /// form `exact` at t = 1 s, sample time `h`.
-fn closed_form_error(mu: f64, h: f64, x: impl Fn(f64) -> f64, exact: f64) -> f64 {
+fn closed_form_error(mu: f64, h: f64, x: fn(f64) -> f64, exact: f64) -> f64 {
     let mut gl = FullMemoryGl::new(mu, h).unwrap();
     let n = (1.0 / h).round() as usize;
     let y = (0..=n).map(|k| gl.step(x(k as f64 * h))).last().unwrap();
@@ -19,31 +19,24 @@ fn closed_form_error(mu: f64, h: f64, x: impl Fn(f64) -> f64, exact: f64) -> f64
 }
 
 #[test]
-fn full_memory_gl_converges_to_the_integral_of_a_constant_at_first_order() {
-    for (mu, gamma_1_mu) in [(0.5, GAMMA_1_5), (0.25, GAMMA_1_25)] {
-        let exact = 1.0 / gamma_1_mu;
-        let coarse = closed_form_error(mu, 1e-3, |_| 1.0, exact);
-        let fine = closed_form_error(mu, 5e-4, |_| 1.0, exact);
-        assert!(coarse < 1e-3, "mu {mu}: {coarse:e}");
+fn full_memory_gl_converges_to_the_integrals_of_1_and_t_at_first_order() {
+    // I^μ[1](1) = 1/Γ(1+μ), I^μ[t](1) = 1/Γ(2+μ).
+    let one: fn(f64) -> f64 = |_| 1.0;
+    let t: fn(f64) -> f64 = |t| t;
+    let cases = [
+        (0.5, one, GAMMA_1_5, 1e-3),
+        (0.25, one, GAMMA_1_25, 1e-3),
+        (0.5, t, GAMMA_2_5, 2e-3),
+        (0.25, t, GAMMA_2_25, 2e-3),
+    ];
+    for (mu, x, gamma, tolerance) in cases {
+        let coarse = closed_form_error(mu, 1e-3, x, 1.0 / gamma);
+        let fine = closed_form_error(mu, 5e-4, x, 1.0 / gamma);
+        assert!(coarse < tolerance, "mu {mu}, Γ {gamma}: {coarse:e}");
         let order = (coarse / fine).log2();
         assert!(
             (order - 1.0).abs() < 0.05,
-            "mu {mu}: observed order {order}"
-        );
-    }
-}
-
-#[test]
-fn full_memory_gl_converges_to_the_integral_of_t_at_first_order() {
-    for (mu, gamma_2_mu) in [(0.5, GAMMA_2_5), (0.25, GAMMA_2_25)] {
-        let exact = 1.0 / gamma_2_mu;
-        let coarse = closed_form_error(mu, 1e-3, |t| t, exact);
-        let fine = closed_form_error(mu, 5e-4, |t| t, exact);
-        assert!(coarse < 2e-3, "mu {mu}: {coarse:e}");
-        let order = (coarse / fine).log2();
-        assert!(
-            (order - 1.0).abs() < 0.05,
-            "mu {mu}: observed order {order}"
+            "mu {mu}, Γ {gamma}: observed order {order}"
         );
     }
 }

@@ -23,16 +23,7 @@ impl ContinuousSs {
         c: RowDVector<f64>,
         d: f64,
     ) -> Result<Self, LtiError> {
-        let n = a.nrows();
-        if a.ncols() != n || b.len() != n || c.len() != n {
-            return Err(LtiError(format!(
-                "state-space sizes do not fit: A {}x{}, B {}, C {}",
-                a.nrows(),
-                a.ncols(),
-                b.len(),
-                c.len()
-            )));
-        }
+        super::check_sizes(&a, b.len(), c.len())?;
         Ok(Self { a, b, c, d })
     }
 

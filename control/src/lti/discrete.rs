@@ -29,16 +29,7 @@ impl DiscreteSs {
         d: f64,
         period_s: f64,
     ) -> Result<Self, LtiError> {
-        let n = a.nrows();
-        if a.ncols() != n || b.len() != n || c.len() != n {
-            return Err(LtiError(format!(
-                "state-space sizes do not fit: A {}x{}, B {}, C {}",
-                a.nrows(),
-                a.ncols(),
-                b.len(),
-                c.len()
-            )));
-        }
+        super::check_sizes(&a, b.len(), c.len())?;
         if !(period_s.is_finite() && period_s > 0.0) {
             return Err(LtiError(format!("sample time must be positive, got {period_s}")));
         }

@@ -14,14 +14,20 @@ pub use continuous::ContinuousSs;
 pub use discrete::DiscreteSs;
 pub use fixed::FixedSs;
 
-/// Matrices that do not fit together, or a request that makes no sense for the system.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LtiError(pub String);
+crate::error::message_error!(
+    /// Matrices that do not fit together, or a request that makes no sense for the system.
+    LtiError
+);
 
-impl std::fmt::Display for LtiError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
+/// Checks that A (n×n), B (n) and C (n) fit together.
+fn check_sizes(a: &nalgebra::DMatrix<f64>, b_len: usize, c_len: usize) -> Result<(), LtiError> {
+    let n = a.nrows();
+    if a.ncols() != n || b_len != n || c_len != n {
+        return Err(LtiError(format!(
+            "state-space sizes do not fit: A {}x{}, B {b_len}, C {c_len}",
+            a.nrows(),
+            a.ncols()
+        )));
     }
+    Ok(())
 }
-
-impl std::error::Error for LtiError {}

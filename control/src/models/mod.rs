@@ -10,14 +10,7 @@ mod seed002;
 pub use seed000::{StageModelFile, StateSpaceData, seed000};
 pub use seed002::{Fig4, SEED002_JSON, Seed002, StepDisturbance, seed002};
 
-/// A model file that cannot be used.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ModelError(pub String);
-
-impl std::fmt::Display for ModelError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for ModelError {}
+crate::error::message_error!(
+    /// A model file that cannot be used.
+    ModelError
+);

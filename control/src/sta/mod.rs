@@ -155,8 +155,9 @@ impl Law for SuperTwisting {
         let u_fb = (p.nominal.tv * v - sample.fractional_rate - sample.power_rate) / k;
 
         let accel = setpoint.accel_mps2;
-        self.integral_v += p.period_s * p.h2.at(accel) * p.switching.phi2(sample.s) / k;
-        let u_sw = -p.h1.at(accel) * p.switching.phi1(sample.s) / k - self.integral_v;
+        let (phi1, phi2) = p.switching.phi(sample.s);
+        self.integral_v += p.period_s * p.h2.at(accel) * phi2 / k;
+        let u_sw = -p.h1.at(accel) * phi1 / k - self.integral_v;
 
         LawOutput {
             error_m: -e,

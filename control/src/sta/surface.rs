@@ -15,7 +15,22 @@ use crate::ismc::GainsError;
 /// sig(x)^p = sgn(x)|x|^p.
 #[inline]
 pub fn sig(x: f64, p: f64) -> f64 {
-    x.abs().powf(p).copysign(x)
+    pow(x.abs(), p).copysign(x)
+}
+
+/// m^p for m ≥ 0, with the exponents the paper uses (a = 1/2, so 1/2, 1 and 2) exact and
+/// without a `powf`, which is most of the cost of a step.
+#[inline]
+fn pow(m: f64, p: f64) -> f64 {
+    if p == 1.0 {
+        m
+    } else if p == 0.5 {
+        m.sqrt()
+    } else if p == 2.0 {
+        m * m
+    } else {
+        m.powf(p)
+    }
 }
 
 /// The surface coefficients. Units: e in m, ė and s in m/s.
@@ -119,16 +134,8 @@ impl Surface {
             }
             None => (0.0, 0.0),
         };
-        let power = if a == 1.0 {
-            k2 * e_m
-        } else {
-            k2 * sig(e_m, 1.0 / a)
-        };
-        let power_rate = if a == 1.0 {
-            k2 * e_dot_mps
-        } else {
-            k2 / a * e_m.abs().powf(1.0 / a - 1.0) * e_dot_mps
-        };
+        let power = k2 * sig(e_m, 1.0 / a);
+        let power_rate = k2 / a * pow(e_m.abs(), 1.0 / a - 1.0) * e_dot_mps;
         SurfaceSample {
             s: e_dot_mps + fractional + power,
             fractional_rate,

@@ -28,36 +28,39 @@ pub fn alpha(s: f64) -> f64 {
 
 impl Switching {
     /// Φ1(s).
-    #[inline]
     pub fn phi1(&self, s: f64) -> f64 {
-        let m = s.abs();
-        match *self {
-            Switching::Classic { h3 } => m.sqrt().copysign(s) + h3 * s,
-            Switching::Proposed if m == 0.0 => 0.0,
-            Switching::Proposed => m.powf(alpha(s)).copysign(s),
-        }
+        self.phi(s).0
     }
 
     /// Φ2(s) = Φ1'(s) Φ1(s), closed form, bounded: the limit at 0± is ±1/2, and Φ2(0) = 0.
-    #[inline]
     pub fn phi2(&self, s: f64) -> f64 {
+        self.phi(s).1
+    }
+
+    /// (Φ1(s), Φ2(s)) together, sharing one logarithm for the proposed form.
+    #[inline]
+    pub fn phi(&self, s: f64) -> (f64, f64) {
         let m = s.abs();
         if m == 0.0 {
-            return 0.0;
+            return (0.0, 0.0);
         }
-        let magnitude = match *self {
-            // (½ m^{−½} + h3)(m^{½} + h3 m) = ½ + (3/2) h3 m^{½} + h3² m.
-            Switching::Classic { h3 } => 0.5 + 1.5 * h3 * m.sqrt() + h3 * h3 * m,
+        let (phi1, phi2) = match *self {
+            // Φ2 = (½ m^{−½} + h3)(m^{½} + h3 m) = ½ + (3/2) h3 m^{½} + h3² m.
+            Switching::Classic { h3 } => {
+                let r = m.sqrt();
+                (r + h3 * m, 0.5 + 1.5 * h3 * r + h3 * h3 * m)
+            }
             // Φ1 = m^α, Φ1' = m^α (α' ln m + α/m), α' = 3/(2(m+1)²), so
             // Φ2 = α m^{2α−1} + α' m^{2α} ln m, and 2α − 1 = 3m/(m+1) keeps m^{2α−1} → 1.
             Switching::Proposed => {
                 let a = alpha(m);
                 let da = 1.5 / ((m + 1.0) * (m + 1.0));
-                let p = m.powf(3.0 * m / (m + 1.0));
-                a * p + da * p * m * m.ln()
+                let ln_m = m.ln();
+                let p = (3.0 * m / (m + 1.0) * ln_m).exp();
+                ((a * ln_m).exp(), a * p + da * p * m * ln_m)
             }
         };
-        magnitude.copysign(s)
+        (phi1.copysign(s), phi2.copysign(s))
     }
 }
 
