@@ -33,6 +33,11 @@ pub const PROTOCOL_KEY: &str = "servo.protocol";
 /// time, and a recorder or test must be able to fall this many samples behind.
 pub const TRACE_BUFFER: usize = 8192;
 
+/// Largest subscriber buffer of the encoder, command and setpoint services: the loop reads
+/// them with a small buffer (it wants the newest sample), but a recorder must be able to fall
+/// this many samples (1.6 s at 5 kHz) behind without losing one.
+pub const RECORD_BUFFER: usize = 8192;
+
 /// A failure to set up IPC, in words an operator can act on.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {
@@ -115,7 +120,10 @@ impl Topic {
 struct PubSubCaps {
     publishers: usize,
     subscribers: usize,
+    /// The buffer of the stack's own subscribers (the loop's).
     buffer: usize,
+    /// The largest buffer a subscriber may ask for (a recorder's).
+    max_buffer: usize,
     history: usize,
 }
 
@@ -127,24 +135,28 @@ fn caps(topic: Topic) -> PubSubCaps {
             publishers: 2,
             subscribers: 8,
             buffer: 8,
+            max_buffer: RECORD_BUFFER,
             history: 1,
         },
         Topic::Trace => PubSubCaps {
             publishers: 2,
             subscribers: 4,
             buffer: TRACE_BUFFER,
+            max_buffer: TRACE_BUFFER,
             history: 0,
         },
         Topic::Status => PubSubCaps {
             publishers: 2,
             subscribers: 16,
             buffer: 2,
+            max_buffer: 2,
             history: 1,
         },
         Topic::Control => PubSubCaps {
             publishers: 1,
             subscribers: 16,
             buffer: 2,
+            max_buffer: 2,
             history: 0,
         },
     }
@@ -210,7 +222,7 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
         .publish_subscribe::<T>()
         .max_publishers(c.publishers)
         .max_subscribers(c.subscribers)
-        .subscriber_max_buffer_size(c.buffer)
+        .subscriber_max_buffer_size(c.max_buffer)
         .history_size(c.history)
         .subscriber_max_borrowed_samples(2)
         .enable_safe_overflow(true)
@@ -263,7 +275,8 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
 }
 
 /// A subscriber on `topic` of `axis` with a buffer of `buffer` samples (at most the
-/// service's).
+/// service's largest: [`TRACE_BUFFER`] for the trace, [`RECORD_BUFFER`] for the encoder and
+/// setpoint streams).
 pub fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     axis: &str,
@@ -273,7 +286,7 @@ pub fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
 ) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
     let f = pubsub::<T>(node, axis, topic, protocol)?;
     f.subscriber_builder()
-        .buffer_size(buffer.clamp(1, caps(topic).buffer))
+        .buffer_size(buffer.clamp(1, caps(topic).max_buffer))
         .create()
         .map_err(|e| port_err(&topic.service_name(axis), e))
 }
@@ -382,7 +395,32 @@ fn board_open(
 }
 
 /// The command writer of the daemon: opens the command blackboard or creates it.
+///
+/// After a daemon was killed, its entry handle stays taken for as long as the old
+/// blackboard lives: until its dead node is cleaned up and the plant side, seeing no
+/// commands, has closed its reader (the plant contract says it does). This waits up to 5 s
+/// for that.
 pub fn command_writer(
+    node: &Node<ipc::Service>,
+    axis: &str,
+    protocol: u32,
+) -> Result<CommandWriter, IpcError> {
+    let t0 = std::time::Instant::now();
+    loop {
+        match try_command_writer(node, axis, protocol) {
+            Err(IpcError::Other { detail, .. })
+                if detail.contains("HandleAlreadyExists")
+                    && t0.elapsed() < std::time::Duration::from_secs(5) =>
+            {
+                cleanup_and_count_alive("");
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            r => return r,
+        }
+    }
+}
+
+fn try_command_writer(
     node: &Node<ipc::Service>,
     axis: &str,
     protocol: u32,

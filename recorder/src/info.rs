@@ -1,0 +1,316 @@
+//! `recorder info`: what a recording holds — channels, message counts, time range, gaps,
+//! gains changes, state changes and faults — from a complete file or, as far as it goes,
+//! from one cut off by a crash.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::codec::{Event, Stream};
+use crate::read::{End, Item, scan};
+
+/// Events of one kind listed in full; beyond this only counted.
+const LISTED: usize = 50;
+
+/// One channel of a recording.
+#[derive(Debug, Clone, Serialize)]
+pub struct ChannelSummary {
+    /// Topic.
+    pub topic: String,
+    /// Schema name (`servo.TraceSample`, ...).
+    pub schema: String,
+    /// Schema encoding / message encoding.
+    pub encoding: String,
+    /// Messages read.
+    pub messages: u64,
+    /// First and last log time, ns (CLOCK_MONOTONIC of the sender).
+    pub log_time_ns: Option<(u64, u64)>,
+}
+
+/// Everything `info` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct FileInfo {
+    /// The file.
+    pub file: String,
+    /// Its size, bytes.
+    pub bytes: u64,
+    /// True if the file was closed properly (footer and closing magic).
+    pub complete: bool,
+    /// True if it has a summary section (index and statistics).
+    pub summary: bool,
+    /// For a cut-off file: where the readable part ends and why.
+    pub truncated: Option<Truncation>,
+    /// Complete chunks.
+    pub chunks: u64,
+    /// Metadata records by name (a later record of the same name replaces an earlier one).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Channels by id order.
+    pub channels: Vec<ChannelSummary>,
+    /// Messages in all channels.
+    pub messages: u64,
+    /// First and last log time over all channels, ns.
+    pub log_time_ns: Option<(u64, u64)>,
+    /// Duration between them, s.
+    pub duration_s: f64,
+    /// Gaps per stream: (count, missing cycles).
+    pub gaps: BTreeMap<String, (u64, u64)>,
+    /// The first gap events.
+    pub gap_events: Vec<Event>,
+    /// Gains changes (the first ones).
+    pub gains_changes: Vec<Event>,
+    /// State changes (the first ones) and their total.
+    pub state_changes: Vec<Event>,
+    /// All state changes.
+    pub state_change_count: u64,
+    /// Faults (the first ones).
+    pub faults: Vec<Event>,
+}
+
+/// Where a cut-off file stops.
+#[derive(Debug, Clone, Serialize)]
+pub struct Truncation {
+    /// Byte offset of the first unreadable record.
+    pub offset: u64,
+    /// Why.
+    pub reason: String,
+}
+
+fn widen(r: &mut Option<(u64, u64)>, t: u64) {
+    *r = Some(match *r {
+        None => (t, t),
+        Some((a, b)) => (a.min(t), b.max(t)),
+    });
+}
+
+/// Reads `path` and summarises it.
+pub fn info(path: &Path) -> Result<FileInfo, String> {
+    let buf = crate::read::load(path)?;
+    let shown = path.display().to_string();
+    let mut fi = FileInfo {
+        file: shown.clone(),
+        bytes: buf.len() as u64,
+        complete: false,
+        summary: false,
+        truncated: None,
+        chunks: 0,
+        metadata: BTreeMap::new(),
+        channels: Vec::new(),
+        messages: 0,
+        log_time_ns: None,
+        duration_s: 0.0,
+        gaps: BTreeMap::new(),
+        gap_events: Vec::new(),
+        gains_changes: Vec::new(),
+        state_changes: Vec::new(),
+        state_change_count: 0,
+        faults: Vec::new(),
+    };
+    let mut index: BTreeMap<u16, usize> = BTreeMap::new();
+    let report = scan(&buf, |item| {
+        match item {
+            Item::Channel(c) => {
+                index.insert(c.id, fi.channels.len());
+                let (schema, encoding) = match &c.schema {
+                    Some((name, enc, _)) => (name.clone(), format!("{enc}/{}", c.message_encoding)),
+                    None => (String::new(), c.message_encoding.clone()),
+                };
+                fi.channels.push(ChannelSummary {
+                    topic: c.topic.clone(),
+                    schema,
+                    encoding,
+                    messages: 0,
+                    log_time_ns: None,
+                });
+            }
+            Item::Message {
+                channel,
+                header,
+                data,
+            } => {
+                if let Some(&i) = index.get(&channel.id) {
+                    let ch = &mut fi.channels[i];
+                    ch.messages += 1;
+                    widen(&mut ch.log_time_ns, header.log_time);
+                }
+                fi.messages += 1;
+                widen(&mut fi.log_time_ns, header.log_time);
+                if channel.stream == Some(Stream::Events) {
+                    if let Ok(ev) = serde_json::from_slice::<Event>(data) {
+                        note_event(&mut fi, ev);
+                    }
+                }
+            }
+            Item::Metadata(m) => {
+                fi.metadata.insert(m.name.clone(), m.metadata.clone());
+            }
+            Item::ChunkEnd => {}
+        }
+        true
+    })
+    .map_err(|e| format!("{shown}: {e}"))?;
+    fi.chunks = report.chunks;
+    match report.end {
+        End::Complete { summary } => {
+            fi.complete = true;
+            fi.summary = summary;
+        }
+        End::Truncated { offset, reason } => fi.truncated = Some(Truncation { offset, reason }),
+    }
+    if let Some((a, b)) = fi.log_time_ns {
+        fi.duration_s = (b - a) as f64 * 1e-9;
+    }
+    Ok(fi)
+}
+
+fn note_event(fi: &mut FileInfo, ev: Event) {
+    match &ev {
+        Event::Gap {
+            stream, missing, ..
+        } => {
+            let g = fi.gaps.entry(stream.clone()).or_default();
+            g.0 += 1;
+            g.1 += missing;
+            if fi.gap_events.len() < LISTED {
+                fi.gap_events.push(ev);
+            }
+        }
+        Event::GainsChange { .. } => {
+            if fi.gains_changes.len() < LISTED {
+                fi.gains_changes.push(ev);
+            }
+        }
+        Event::StateChange { .. } => {
+            fi.state_change_count += 1;
+            if fi.state_changes.len() < LISTED {
+                fi.state_changes.push(ev);
+            }
+        }
+        Event::Fault { .. } => {
+            if fi.faults.len() < LISTED {
+                fi.faults.push(ev);
+            }
+        }
+    }
+}
+
+/// The text form of `info`.
+pub fn render(fi: &FileInfo) -> String {
+    let mut s = String::new();
+    let mut line = |l: String| {
+        s.push_str(&l);
+        s.push('\n');
+    };
+    line(format!(
+        "file:      {} ({} bytes, {} chunks)",
+        fi.file, fi.bytes, fi.chunks
+    ));
+    match &fi.truncated {
+        None => line(format!(
+            "state:     complete{}",
+            if fi.summary {
+                ", with summary"
+            } else {
+                ", no summary"
+            }
+        )),
+        Some(t) => line(format!(
+            "state:     TRUNCATED at byte {}: {}; what follows is the readable part (`recorder recover` writes it to a valid file)",
+            t.offset, t.reason
+        )),
+    }
+    if let Some(r) = fi.metadata.get("recorder") {
+        let get = |k: &str| r.get(k).map(String::as_str).unwrap_or("?");
+        line(format!(
+            "recorded:  axis {}, {}, protocol {}",
+            get("axis"),
+            get("software"),
+            get("protocol")
+        ));
+    }
+    if let Some(d) = fi.metadata.get("daemon") {
+        let get = |k: &str| d.get(k).map(String::as_str).unwrap_or("?");
+        line(format!(
+            "daemon:    law {}, {} Hz, {} clock, real-time {}",
+            get("law"),
+            get("rate_hz"),
+            get("clock"),
+            get("realtime_ok")
+        ));
+    }
+    if let Some(c) = fi.metadata.get("daemon.config") {
+        line(format!(
+            "config:    {} (in metadata \"daemon.config\")",
+            c.get("path").map(String::as_str).unwrap_or("?")
+        ));
+    }
+    match fi.log_time_ns {
+        Some((a, b)) => line(format!(
+            "time:      {a} .. {b} ns (CLOCK_MONOTONIC), {:.3} s",
+            fi.duration_s
+        )),
+        None => line("time:      no messages".into()),
+    }
+    line(format!("messages:  {}", fi.messages));
+    line("channels:".into());
+    for c in &fi.channels {
+        line(format!(
+            "  {:<32} {:>10}  {} ({})",
+            c.topic, c.messages, c.schema, c.encoding
+        ));
+    }
+    if fi.gaps.is_empty() {
+        line("gaps:      none".into());
+    } else {
+        let g: Vec<String> = fi
+            .gaps
+            .iter()
+            .map(|(k, (n, m))| format!("{k} {n} ({m} cycles)"))
+            .collect();
+        line(format!("gaps:      {}", g.join(", ")));
+        for ev in &fi.gap_events {
+            if let Event::Gap {
+                stream,
+                after_cycle,
+                next_cycle,
+                missing,
+            } = ev
+            {
+                line(format!(
+                    "  {stream}: {missing} missing between cycles {after_cycle} and {next_cycle}"
+                ));
+            }
+        }
+    }
+    line(format!("gains:     {} changes", fi.gains_changes.len()));
+    for ev in &fi.gains_changes {
+        if let Event::GainsChange {
+            cycle,
+            from_version,
+            to_version,
+        } = ev
+        {
+            line(format!(
+                "  cycle {cycle}: version {from_version} -> {to_version}"
+            ));
+        }
+    }
+    line(format!("states:    {} changes", fi.state_change_count));
+    for ev in &fi.state_changes {
+        if let Event::StateChange { cycle, from, to } = ev {
+            line(format!("  cycle {cycle}: {from} -> {to}"));
+        }
+    }
+    line(format!("faults:    {}", fi.faults.len()));
+    for ev in &fi.faults {
+        if let Event::Fault {
+            cycle,
+            cause,
+            detail,
+        } = ev
+        {
+            line(format!("  cycle {cycle}: {cause} ({detail})"));
+        }
+    }
+    s
+}

@@ -1,0 +1,223 @@
+//! `recorder record`: subscribes to every stream of an axis and writes them to MCAP.
+//!
+//! Two threads. The receive loop polls every subscriber (a blocking wake-up costs 20-27 µs on
+//! this machine, a poll under 1 µs), drains whatever arrived into one batch and hands it to
+//! the writer thread over an unbounded channel, so encoding, compression and disk never stall
+//! the receive side; the subscribers' buffers (8192 samples, 1.6 s at 5 kHz) cover the
+//! receive loop's own scheduling delays. The writer thread encodes, tracks gaps and writes.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use ipc_types::services::{self, RECORD_BUFFER};
+use ipc_types::{PROTOCOL_VERSION, Topic};
+use mcap::records::Metadata;
+
+use crate::codec::Sample;
+use crate::writer::{RecordingWriter, Rotation, Totals};
+
+/// How long the receive loop sleeps when a round found nothing. With the default 50 µs timer
+/// slack it wakes every ~70 µs: about three polls per 5 kHz cycle.
+const IDLE_SLEEP: Duration = Duration::from_micros(20);
+
+/// What to record and where.
+#[derive(Debug, Clone)]
+pub struct RecordConfig {
+    /// The axis.
+    pub axis: String,
+    /// The output file (or the pattern of the rotated files).
+    pub out: PathBuf,
+    /// When to start a new file.
+    pub rotation: Rotation,
+    /// The daemon's config file, stored in the recording's metadata.
+    pub daemon_config: Option<PathBuf>,
+}
+
+/// Samples received in one round of the loop, with their receive times (ns).
+type Batch = Vec<(Sample, u64)>;
+
+fn unix_ns() -> u128 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0)
+}
+
+/// The metadata every file starts with: the recorder, and the daemon's config if given.
+fn start_metadata(cfg: &RecordConfig) -> Result<Vec<Metadata>, String> {
+    let mut out = vec![Metadata {
+        name: "recorder".into(),
+        metadata: BTreeMap::from([
+            ("axis".into(), cfg.axis.clone()),
+            ("software".into(), format!("recorder {}", env!("CARGO_PKG_VERSION"))),
+            ("protocol".into(), PROTOCOL_VERSION.to_string()),
+            (
+                "clock".into(),
+                "log_time: the message's own CLOCK_MONOTONIC timestamp; publish_time: CLOCK_MONOTONIC at receipt".into(),
+            ),
+            ("monotonic_at_start_ns".into(), ipc_types::monotonic_ns().to_string()),
+            ("unix_at_start_ns".into(), unix_ns().to_string()),
+        ]),
+    }];
+    if let Some(path) = &cfg.daemon_config {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("--daemon-config {}: {e}", path.display()))?;
+        out.push(Metadata {
+            name: "daemon.config".into(),
+            metadata: BTreeMap::from([
+                ("path".into(), path.display().to_string()),
+                ("toml".into(), text),
+            ]),
+        });
+    }
+    Ok(out)
+}
+
+/// The daemon's identity, from its first status.
+fn daemon_metadata(s: &ipc_types::StatusSample) -> Metadata {
+    Metadata {
+        name: "daemon".into(),
+        metadata: BTreeMap::from([
+            ("law".into(), ipc_types::get_str(&s.law).to_string()),
+            ("rate_hz".into(), s.rate_hz.to_string()),
+            (
+                "clock".into(),
+                if s.clock == 1 { "lockstep" } else { "realtime" }.to_string(),
+            ),
+            ("protocol".into(), s.protocol.to_string()),
+            ("realtime_ok".into(), (s.realtime_ok == 1).to_string()),
+        ]),
+    }
+}
+
+/// Records until `stop` is set (SIGINT/SIGTERM), then closes the file properly.
+pub fn record(cfg: &RecordConfig, stop: &AtomicBool) -> Result<Totals, String> {
+    let axis = cfg.axis.as_str();
+    let writer = RecordingWriter::create(&cfg.out, axis, cfg.rotation, start_metadata(cfg)?)?;
+    let e = |e: ipc_types::IpcError| e.to_string();
+    let node = services::node(&format!("recorder.{axis}")).map_err(e)?;
+    let trace = services::trace_subscriber(&node, axis, PROTOCOL_VERSION).map_err(e)?;
+    let encoder =
+        services::subscriber(&node, axis, Topic::Encoder, PROTOCOL_VERSION, RECORD_BUFFER)
+            .map_err(e)?;
+    let setpoint = services::subscriber(
+        &node,
+        axis,
+        Topic::Setpoint,
+        PROTOCOL_VERSION,
+        RECORD_BUFFER,
+    )
+    .map_err(e)?;
+    let status = services::status_subscriber(&node, axis, PROTOCOL_VERSION).map_err(e)?;
+    let mut command = services::command_reader(&node, axis, PROTOCOL_VERSION).map_err(e)?;
+
+    // Tests and operators wait for this line: from here on nothing published is missed.
+    tracing::info!("recording axis {axis} to {}", cfg.out.display());
+    let (tx, rx) = crossbeam_channel::unbounded::<Batch>();
+    let failed = Arc::new(AtomicBool::new(false));
+    let writer_failed = Arc::clone(&failed);
+    let writer_thread = std::thread::Builder::new()
+        .name("recorder-writer".into())
+        .spawn(move || {
+            let r = write_loop(writer, &rx);
+            if r.is_err() {
+                writer_failed.store(true, Ordering::Relaxed);
+            }
+            r
+        })
+        .map_err(|e| format!("cannot start the writer thread: {e}"))?;
+
+    let mut last_command: Option<(u64, u64)> = None;
+    let mut last_try = Instant::now();
+    let mut batch: Batch = Vec::with_capacity(1024);
+    let mut ipc_error = None;
+    while !stop.load(Ordering::Relaxed) && !failed.load(Ordering::Relaxed) {
+        let r = (|| -> Result<(), String> {
+            drain(&trace, &mut batch, Sample::Trace)?;
+            drain(&encoder, &mut batch, Sample::Encoder)?;
+            drain(&setpoint, &mut batch, Sample::Setpoint)?;
+            drain(&status, &mut batch, |s| Sample::Status(Box::new(s)))?;
+            Ok(())
+        })();
+        if let Err(err) = r {
+            ipc_error = Some(err);
+            break;
+        }
+        match &command {
+            Some(reader) => {
+                let c = reader.read();
+                let key = (c.cycle, c.timestamp_ns);
+                if c.cycle != u64::MAX && last_command != Some(key) {
+                    last_command = Some(key);
+                    batch.push((Sample::Command(c), ipc_types::monotonic_ns()));
+                }
+            }
+            // The daemon creates the command channel: look for it now and then.
+            None if last_try.elapsed() >= Duration::from_millis(100) => {
+                last_try = Instant::now();
+                match services::command_reader(&node, axis, PROTOCOL_VERSION) {
+                    Ok(c) => command = c,
+                    Err(err) => {
+                        ipc_error = Some(err.to_string());
+                        break;
+                    }
+                }
+            }
+            None => {}
+        }
+        if batch.is_empty() {
+            std::thread::sleep(IDLE_SLEEP);
+        } else {
+            let full = std::mem::replace(&mut batch, Vec::with_capacity(1024));
+            if tx.send(full).is_err() {
+                break;
+            }
+        }
+    }
+    drop(tx);
+    let totals = writer_thread
+        .join()
+        .map_err(|_| "the writer thread panicked".to_string())??;
+    match ipc_error {
+        Some(err) => Err(err),
+        None => Ok(totals),
+    }
+}
+
+fn drain<T: std::fmt::Debug + Copy + ZeroCopySend>(
+    sub: &Subscriber<ipc::Service, T, ()>,
+    batch: &mut Batch,
+    wrap: fn(T) -> Sample,
+) -> Result<(), String> {
+    loop {
+        match sub.receive() {
+            Ok(Some(s)) => batch.push((wrap(*s.payload()), ipc_types::monotonic_ns())),
+            Ok(None) => return Ok(()),
+            Err(e) => return Err(format!("receive failed: {e:?}")),
+        }
+    }
+}
+
+fn write_loop(
+    mut writer: RecordingWriter,
+    rx: &crossbeam_channel::Receiver<Batch>,
+) -> Result<Totals, String> {
+    let mut daemon_seen = false;
+    for batch in rx {
+        writer.note_backlog(rx.len());
+        for (sample, recv_ns) in &batch {
+            if let (Sample::Status(s), false) = (sample, daemon_seen) {
+                daemon_seen = true;
+                writer.add_metadata(daemon_metadata(s))?;
+            }
+            writer.push(sample, *recv_ns)?;
+        }
+        writer.maybe_rotate()?;
+    }
+    writer.finish()
+}
