@@ -20,6 +20,8 @@ use control::sta::{AccelGain, VgpidParams};
 use plotters::prelude::*;
 use serde_json::json;
 
+/// Plots go to `out/` in the workspace root, wherever the example is started from.
+const OUT_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../out");
 const ORDER: [&str; 6] = ["CGSTA", "LVGSTA", "FCGSTA", "PFVSTA", "IFVSTA", "VGPID"];
 /// e_s is taken over the last 90% of each scan.
 const VALID_FRACTION: f64 = 0.9;
@@ -138,7 +140,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
     }
-    let path = format!("out/pfvsta_scan_{}.png", args.rate_hz as u64);
+    let path = format!("{OUT_DIR}/pfvsta_scan_{}.png", args.rate_hz as u64);
     plot(&runs, &path)?;
     if !args.json {
         println!("wrote {path}");
@@ -191,6 +193,10 @@ fn print_header() {
 }
 
 fn print_row(name: &str, run: &ScanRun) {
+    if !run.is_bounded() {
+        println!("{name:<10} UNBOUNDED: |e| reaches 1 m, the loop is unstable at this rate");
+        return;
+    }
     let phases = [ScanPhase::Idle, ScanPhase::AccelDecel, ScanPhase::Scan];
     let v = run.valid_scans(VALID_FRACTION, BAND_M);
     let mut um: Vec<f64> = phases
@@ -201,11 +207,10 @@ fn print_row(name: &str, run: &ScanRun) {
     um.push(v[0].e_s_m.max(v[1].e_s_m));
     let cols: String = um.iter().map(|x| format!(" {:>9.4}", x * 1e6)).collect();
     println!(
-        "{name:<10}{cols} {:>7.3} {:>8.4} {:>9.4}{}",
+        "{name:<10}{cols} {:>7.3} {:>8.4} {:>9.4}",
         v[0].tp_over_ts.min(v[1].tp_over_ts),
         run.u_rms(),
         run.du_rms(),
-        if run.is_bounded() { "" } else { "  UNBOUNDED" }
     );
 }
 
@@ -256,7 +261,7 @@ fn scaled(spec: &LawSpec, c: f64) -> LawSpec {
 }
 
 fn plot(runs: &[(&str, ScanRun)], path: &str) -> Result<(), Box<dyn std::error::Error>> {
-    std::fs::create_dir_all("out")?;
+    std::fs::create_dir_all(OUT_DIR)?;
     let root = BitMapBackend::new(path, (1200, 900)).into_drawing_area();
     root.fill(&WHITE)?;
     let panels = root.split_evenly((runs.len(), 1));

@@ -14,6 +14,8 @@ use control::sta::{Surface, SurfaceParams};
 use plotters::prelude::*;
 use serde_json::json;
 
+/// Plots go to `out/` in the workspace root, wherever the example is started from.
+const OUT_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../out");
 const PERIOD_S: f64 = 1e-4;
 const TIMES_S: [f64; 9] = [0.01, 0.05, 0.1, 0.2, 0.5, 1.0, 1.4, 1.45, 1.5];
 const NAMES: [&str; 4] = ["LSS", "ISS", "FSS", "proposed"];
@@ -88,14 +90,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         results.insert(label.into(), json!({"k1": k1, "k2": k2, "surfaces": case}));
         curves.push((format!("{label}: k1 = {k1}, k2 = {k2}"), traces));
     }
-    plot(&curves, "out/sliding_surfaces.png")?;
+    plot(&curves, &format!("{OUT_DIR}/sliding_surfaces.png"))?;
     if json_out {
         println!(
             "{}",
             json!({"period_s": PERIOD_S, "xi": f.xi, "a": f.a, "s": f.s, "cases": results})
         );
     } else {
-        println!("\nwrote out/sliding_surfaces.png");
+        println!("\nwrote {OUT_DIR}/sliding_surfaces.png");
     }
     Ok(())
 }
@@ -103,7 +105,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 type Curves = [(String, Vec<(&'static str, Vec<f64>)>)];
 
 fn plot(curves: &Curves, path: &str) -> Result<(), Box<dyn std::error::Error>> {
-    std::fs::create_dir_all("out")?;
+    std::fs::create_dir_all(OUT_DIR)?;
     let root = BitMapBackend::new(path, (1100, 900)).into_drawing_area();
     root.fill(&WHITE)?;
     let rows = root.split_evenly((curves.len(), 2));

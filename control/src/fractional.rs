@@ -36,17 +36,10 @@
 //! Beyond N the slowest exponentials make the memory fade faster than j^{μ−1}: the
 //! approximation forgets the far past instead of drifting.
 
-/// A fractional order or sample time that cannot be used.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FractionalError(pub String);
-
-impl std::fmt::Display for FractionalError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for FractionalError {}
+crate::error::message_error!(
+    /// A fractional order or sample time that cannot be used.
+    FractionalError
+);
 
 fn check(order: f64, period_s: f64) -> Result<(), FractionalError> {
     if !(order > 0.0 && order < 1.0) {
@@ -267,20 +260,11 @@ impl StreamingGl {
         let leaving = self.ring[slot];
         self.ring[slot] = x;
         self.newest = slot;
-        // Four partial sums break the dependency chain of one long reduction.
-        let mut tail = [0.0; 4];
-        let lanes = self
-            .state
-            .chunks_mut(4)
-            .zip(self.lambda.chunks(4))
-            .zip(self.coef.chunks(4));
-        for ((s, l), c) in lanes {
-            for i in 0..s.len() {
-                s[i] = l[i] * s[i] + leaving;
-                tail[i] += c[i] * s[i];
-            }
+        let mut tail = 0.0;
+        for ((s, l), c) in self.state.iter_mut().zip(&self.lambda).zip(&self.coef) {
+            *s = l * *s + leaving;
+            tail += c * *s;
         }
-        let tail = (tail[0] + tail[1]) + (tail[2] + tail[3]);
         // ring[newest − j] holds x_{n−j}; split the circular walk in two straight runs.
         let (newer, older) = self.ring.split_at(slot + 1);
         let head_sum: f64 = newer

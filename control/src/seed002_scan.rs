@@ -28,17 +28,10 @@ pub struct ScanExperiment {
     pub step_disturbance: bool,
 }
 
-/// Why an experiment cannot run.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ExperimentError(pub String);
-
-impl std::fmt::Display for ExperimentError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for ExperimentError {}
+crate::error::message_error!(
+    /// Why an experiment cannot run.
+    ExperimentError
+);
 
 impl From<ModelError> for ExperimentError {
     fn from(e: ModelError) -> Self {

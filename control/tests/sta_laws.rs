@@ -237,3 +237,52 @@ fn pfvsta_rejects_the_step_disturbance_within_50_nm() {
     let worst = e[i..j].iter().fold(0.0_f64, |m, e| m.max(e.abs()));
     assert!(worst < 5e-8, "{worst:e}");
 }
+
+fn quiet_run(spec: &control::any_law::LawSpec, period_s: f64) -> control::seed002_scan::ScanRun {
+    let model = seed002();
+    let exp = ScanExperiment {
+        period_s,
+        noise_std_m: 0.0,
+        noise_seed: 0,
+        step_disturbance: true,
+    };
+    exp.run(&model, &mut spec.build(period_s, None).unwrap())
+        .unwrap()
+}
+
+#[test]
+fn printed_cgsta_gains_chatter_at_the_sample_rate_and_an_eighth_of_them_does_not() {
+    let model = seed002();
+    let control::any_law::LawSpec::Cgsta(printed) = model.fig6_printed["CGSTA"] else {
+        panic!("CGSTA entry is not a CGSTA spec");
+    };
+    let run = quiet_run(&control::any_law::LawSpec::Cgsta(printed), 1e-4);
+    // Without noise a smooth command changes little from sample to sample; h1 = 1500 makes
+    // the command alternate with an amplitude of tens of volts.
+    assert!(
+        run.du_rms() > run.u_rms(),
+        "du {} u {}",
+        run.du_rms(),
+        run.u_rms()
+    );
+    assert!(run.u_rms() > 10.0);
+    let eighth = control::any_law::CgstaSpec {
+        h1: printed.h1 / 8.0,
+        h2: printed.h2 / 8.0,
+        ..printed
+    };
+    let run = quiet_run(&control::any_law::LawSpec::Cgsta(eighth), 1e-4);
+    assert!(
+        run.du_rms() < run.u_rms(),
+        "du {} u {}",
+        run.du_rms(),
+        run.u_rms()
+    );
+}
+
+#[test]
+fn printed_vgpid_gains_are_stable_at_10_khz_and_unstable_at_5_khz() {
+    let spec = seed002().fig6_printed["VGPID"];
+    assert!(quiet_run(&spec, 1e-4).is_bounded());
+    assert!(!quiet_run(&spec, 2e-4).is_bounded());
+}
