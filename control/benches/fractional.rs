@@ -29,7 +29,9 @@ fn bench(c: &mut Criterion) {
         let name = format!("streaming after {run_s} s");
         group.bench_function(&name, |b| {
             b.iter_custom(|iters| {
-                ratio::timed(&name, iters, || drop(black_box(fast.step(black_box(0.3)))))
+                ratio::timed(&name, iters, || {
+                    black_box(fast.step(black_box(0.3)));
+                })
             })
         });
 
