@@ -25,6 +25,8 @@ const OUT_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../out");
 const ORDER: [&str; 6] = ["CGSTA", "LVGSTA", "FCGSTA", "PFVSTA", "IFVSTA", "VGPID"];
 /// e_s is taken over the last 90% of each scan.
 const VALID_FRACTION: f64 = 0.9;
+/// "step max" is the MAX of e over this window after the step disturbance, s.
+const STEP_WINDOW_S: f64 = 0.1;
 /// t_p/t_s is the time after the last exit from ±BAND_M.
 const BAND_M: f64 = 1e-6;
 
@@ -156,6 +158,7 @@ fn summary(run: &ScanRun) -> serde_json::Value {
     let scans = run.valid_scans(VALID_FRACTION, BAND_M);
     json!({
         "idle": stats(ScanPhase::Idle), "ad": stats(ScanPhase::AccelDecel), "scan": stats(ScanPhase::Scan),
+        "step_max_m": run.after_step_stats(STEP_WINDOW_S).max_m,
         "e_s_m": scans[0].e_s_m.max(scans[1].e_s_m),
         "tp_over_ts": scans[0].tp_over_ts.min(scans[1].tp_over_ts),
         "u_rms": run.u_rms(), "du_rms": run.du_rms(), "bounded": run.is_bounded(),
@@ -183,7 +186,7 @@ fn print_table(args: &Args, runs: &[(&str, ScanRun)]) {
 
 fn print_header() {
     let cols = [
-        "idle rms", "idle max", "A/D rms", "A/D max", "scan rms", "scan max", "e_s",
+        "idle rms", "idle max", "A/D rms", "A/D max", "scan rms", "scan max", "step max", "e_s",
     ];
     let cols: String = cols.iter().map(|c| format!(" {c:>9}")).collect();
     println!(
@@ -204,6 +207,7 @@ fn print_row(name: &str, run: &ScanRun) {
         .map(|&p| run.phase_stats(p))
         .flat_map(|s| [s.rms_m, s.max_m])
         .collect();
+    um.push(run.after_step_stats(STEP_WINDOW_S).max_m);
     um.push(v[0].e_s_m.max(v[1].e_s_m));
     let cols: String = um.iter().map(|x| format!(" {:>9.4}", x * 1e6)).collect();
     println!(

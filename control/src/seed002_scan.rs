@@ -131,6 +131,16 @@ impl ScanRun {
         })
     }
 
+    /// RMS and MAX of e over the `window_s` after the step disturbance came on (zero
+    /// without it): how far the step pushes the stage off the scan.
+    pub fn after_step_stats(&self, window_s: f64) -> ErrorStats {
+        let Some(at) = self.step_at_s else {
+            return ErrorStats::default();
+        };
+        let (i, j) = (self.trace.index_at(at), self.trace.index_at(at + window_s));
+        ErrorStats::of(self.error_m().skip(i).take(j - i))
+    }
+
     /// RMS of the command over the run, V.
     pub fn u_rms(&self) -> f64 {
         ErrorStats::of(self.trace.u_n.iter().copied()).rms_m
