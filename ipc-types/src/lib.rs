@@ -436,6 +436,83 @@ pub struct ControlReply {
     pub message: [u8; 120],
 }
 
+/// What a gains request asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum GainsOp {
+    /// Report the gains in force.
+    Get = 0,
+    /// Replace them at the next cycle boundary.
+    Set = 1,
+}
+
+/// A request to the daemon's gains service (the ISMC gains κ, ε).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct GainsRequest {
+    /// Always 0 (requests are not tied to a cycle).
+    pub cycle: u64,
+    /// CLOCK_MONOTONIC time of the request, ns.
+    pub timestamp_ns: u64,
+    /// The client's [`PROTOCOL_VERSION`].
+    pub protocol: u32,
+    /// [`GainsOp`].
+    pub op: u32,
+    /// κ, N (for a set).
+    pub kappa: f64,
+    /// ε, m/s (for a set).
+    pub eps: f64,
+}
+
+impl GainsRequest {
+    /// A request to read the gains.
+    pub fn get() -> Self {
+        Self {
+            cycle: 0,
+            timestamp_ns: monotonic_ns(),
+            protocol: PROTOCOL_VERSION,
+            op: GainsOp::Get as u32,
+            kappa: 0.0,
+            eps: 0.0,
+        }
+    }
+
+    /// A request to set κ and ε.
+    pub fn set(kappa: f64, eps: f64) -> Self {
+        Self {
+            op: GainsOp::Set as u32,
+            kappa,
+            eps,
+            ..Self::get()
+        }
+    }
+}
+
+/// The daemon's answer to a [`GainsRequest`]: the gains in force after it.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct GainsReply {
+    /// The loop's cycle when the reply was made.
+    pub cycle: u64,
+    /// CLOCK_MONOTONIC time, ns.
+    pub timestamp_ns: u64,
+    /// The daemon's [`PROTOCOL_VERSION`].
+    pub protocol: u32,
+    /// 1 accepted, 0 refused (the gains in force are unchanged).
+    pub accepted: u32,
+    /// Version of the gains in force (0 = the configured ones); every trace sample carries
+    /// the version it was computed with.
+    pub version: u64,
+    /// First cycle computed with this version.
+    pub effective_cycle: u64,
+    /// κ in force, N.
+    pub kappa: f64,
+    /// ε in force, m/s.
+    pub eps: f64,
+    /// What happened (the reason of a refusal), NUL-padded text.
+    pub message: [u8; 120],
+}
+
 /// CLOCK_MONOTONIC now, ns: the clock of every timestamp.
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc_timespec();

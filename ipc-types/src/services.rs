@@ -22,8 +22,8 @@ use iceoryx2::service::builder::request_response::{
 };
 
 use crate::{
-    ActuatorCommand, ControlReply, ControlRequest, EncoderSample, SetpointSample, StatusSample,
-    TraceSample,
+    ActuatorCommand, ControlReply, ControlRequest, EncoderSample, GainsReply, GainsRequest,
+    SetpointSample, StatusSample, TraceSample,
 };
 
 /// The attribute that carries the protocol version.
@@ -94,6 +94,8 @@ pub enum Topic {
     Status,
     /// Client ↔ daemon: [`ControlRequest`] / [`ControlReply`].
     Control,
+    /// Tuner ↔ daemon: [`GainsRequest`] / [`GainsReply`].
+    Gains,
 }
 
 impl Topic {
@@ -106,6 +108,7 @@ impl Topic {
             Topic::Trace => "trace",
             Topic::Status => "status",
             Topic::Control => "control",
+            Topic::Gains => "gains",
         }
     }
 
@@ -152,7 +155,7 @@ fn caps(topic: Topic) -> PubSubCaps {
             max_buffer: 2,
             history: 1,
         },
-        Topic::Control => PubSubCaps {
+        Topic::Control | Topic::Gains => PubSubCaps {
             publishers: 1,
             subscribers: 16,
             buffer: 2,
@@ -582,24 +585,24 @@ pub fn status_subscriber(
     subscriber(node, axis, Topic::Status, protocol, 2)
 }
 
-type ControlFactory = iceoryx2::service::port_factory::request_response::PortFactory<
-    ipc::Service,
-    ControlRequest,
-    (),
-    ControlReply,
-    (),
->;
+type RequestResponseFactory<Req, Rep> =
+    iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Req, (), Rep, ()>;
 
-fn control_service(
+/// A request-response service of the daemon (control or gains): one server, the protocol check.
+fn request_response_service<
+    Req: std::fmt::Debug + ZeroCopySend + 'static,
+    Rep: std::fmt::Debug + ZeroCopySend + 'static,
+>(
     node: &Node<ipc::Service>,
     axis: &str,
+    topic: Topic,
     protocol: u32,
     create: bool,
-) -> Result<ControlFactory, IpcError> {
-    let (name, sn) = service_name(axis, Topic::Control)?;
+) -> Result<RequestResponseFactory<Req, Rep>, IpcError> {
+    let (name, sn) = service_name(axis, topic)?;
     let builder = node
         .service_builder(&sn)
-        .request_response::<ControlRequest, ControlReply>()
+        .request_response::<Req, Rep>()
         .max_servers(1)
         .max_clients(16)
         .max_active_requests_per_client(2)
@@ -649,10 +652,7 @@ pub fn control_server(
     axis: &str,
     protocol: u32,
 ) -> Result<Server<ipc::Service, ControlRequest, (), ControlReply, ()>, IpcError> {
-    let f = control_service(node, axis, protocol, true)?;
-    f.server_builder()
-        .create()
-        .map_err(|e| port_err(&Topic::Control.service_name(axis), e))
+    server(node, axis, Topic::Control, protocol)
 }
 
 /// A control client; fails with [`IpcError::NotAvailable`] if no daemon serves the axis.
@@ -661,10 +661,55 @@ pub fn control_client(
     axis: &str,
     protocol: u32,
 ) -> Result<Client<ipc::Service, ControlRequest, (), ControlReply, ()>, IpcError> {
-    let f = control_service(node, axis, protocol, false)?;
-    f.client_builder()
+    client(node, axis, Topic::Control, protocol)
+}
+
+/// The gains server of the daemon (one per axis, like the control server).
+pub fn gains_server(
+    node: &Node<ipc::Service>,
+    axis: &str,
+    protocol: u32,
+) -> Result<Server<ipc::Service, GainsRequest, (), GainsReply, ()>, IpcError> {
+    server(node, axis, Topic::Gains, protocol)
+}
+
+/// A gains client; fails with [`IpcError::NotAvailable`] if no daemon serves the axis.
+pub fn gains_client(
+    node: &Node<ipc::Service>,
+    axis: &str,
+    protocol: u32,
+) -> Result<Client<ipc::Service, GainsRequest, (), GainsReply, ()>, IpcError> {
+    client(node, axis, Topic::Gains, protocol)
+}
+
+fn server<
+    Req: std::fmt::Debug + ZeroCopySend + 'static,
+    Rep: std::fmt::Debug + ZeroCopySend + 'static,
+>(
+    node: &Node<ipc::Service>,
+    axis: &str,
+    topic: Topic,
+    protocol: u32,
+) -> Result<Server<ipc::Service, Req, (), Rep, ()>, IpcError> {
+    request_response_service::<Req, Rep>(node, axis, topic, protocol, true)?
+        .server_builder()
         .create()
-        .map_err(|e| port_err(&Topic::Control.service_name(axis), e))
+        .map_err(|e| port_err(&topic.service_name(axis), e))
+}
+
+fn client<
+    Req: std::fmt::Debug + ZeroCopySend + 'static,
+    Rep: std::fmt::Debug + ZeroCopySend + 'static,
+>(
+    node: &Node<ipc::Service>,
+    axis: &str,
+    topic: Topic,
+    protocol: u32,
+) -> Result<Client<ipc::Service, Req, (), Rep, ()>, IpcError> {
+    request_response_service::<Req, Rep>(node, axis, topic, protocol, false)?
+        .client_builder()
+        .create()
+        .map_err(|e| port_err(&topic.service_name(axis), e))
 }
 
 /// A node for a process of the stack, without iceoryx2's own signal handlers (every binary

@@ -4,6 +4,7 @@
 mod alloc;
 mod config;
 mod control_plane;
+mod notify;
 mod rt;
 mod servo_loop;
 mod shared;
@@ -75,6 +76,8 @@ fn run(cli: &Cli) -> Result<(), String> {
         }
         e => e.to_string(),
     })?;
+    let gains =
+        services::gains_server(&node, &axis, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
     let status =
         services::status_publisher(&node, &axis, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
 
@@ -186,8 +189,21 @@ fn run(cli: &Cli) -> Result<(), String> {
         realtime_ok: report.ok(),
         position_limit_m: cfg.file.limits.position_m,
         profiles: cfg.profiles.clone(),
+        envelope: cfg.file.gain_envelope,
     };
-    control_plane::run(&server, &status, &shared, &id, alloc::loop_allocations);
+    let servers = control_plane::Servers {
+        control: server,
+        gains,
+    };
+    let initial_gains = cfg.law.ismc_gains();
+    control_plane::run(
+        &servers,
+        &status,
+        &shared,
+        &id,
+        initial_gains,
+        alloc::loop_allocations,
+    );
     let _ = handle.join();
     let _ = trace_thread.join();
     info!(

@@ -228,7 +228,20 @@ impl Servo {
                 self.expected = None;
                 Ack::Done
             }
+            // At this cycle boundary: this cycle's step already uses them.
+            LoopRequest::SetGains(g) => match self.law.set_ismc_gains(g) {
+                Ok(()) => {
+                    self.gains_version += 1;
+                    Ack::Done
+                }
+                Err(_) => Ack::NoGains,
+            },
         }
+    }
+
+    /// Version of the gains in force (0 = the configured ones).
+    pub fn gains_version(&self) -> u64 {
+        self.gains_version
     }
 
     /// Runs one cycle on the newest sample (if any) and a request (if any). Returns `None`
@@ -531,6 +544,8 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
         tele.compute.record(done.saturating_sub(woke));
         tele.cycles.store(cycles, Ordering::Relaxed);
         tele.state.store(servo.state() as u32, Ordering::Relaxed);
+        tele.gains_version
+            .store(servo.gains_version(), Ordering::Relaxed);
         let (cause, at) = servo.fault();
         tele.last_fault.store(cause as u32, Ordering::Relaxed);
         tele.fault_cycle.store(at, Ordering::Relaxed);

@@ -4,6 +4,7 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
+use control::ismc::IsmcGains;
 use control::profile::MoveLimits;
 use crossbeam_queue::ArrayQueue;
 use ipc_types::{DurationStats, TraceSample};
@@ -27,6 +28,8 @@ pub enum LoopRequest {
     },
     /// Faulted → Disabled.
     ResetFault,
+    /// New ISMC gains, validated against the envelope; the loop keeps every state.
+    SetGains(IsmcGains),
 }
 
 /// What the loop did with a request.
@@ -45,6 +48,8 @@ pub enum Ack {
     Busy = 5,
     /// Reset refused: not Faulted.
     NotFaulted = 6,
+    /// Gains refused: the law has no κ, ε.
+    NoGains = 7,
 }
 
 impl Ack {
@@ -56,6 +61,7 @@ impl Ack {
             3 => Ack::Faulted,
             4 => Ack::NotEnabled,
             5 => Ack::Busy,
+            7 => Ack::NoGains,
             _ => Ack::NotFaulted,
         }
     }

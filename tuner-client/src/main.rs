@@ -1,13 +1,13 @@
-//! tuner-client: the operator's tool for a servo axis: status and the control-plane
-//! commands (the tuning commands come with the gains service).
+//! tuner-client: the operator's tool for a servo axis: status, the control-plane commands
+//! and the live gains.
 
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand};
 use ipc_types::{
-    ControlReply, ControlRequest, DurationStats, FaultCause, PROTOCOL_VERSION, RequestKind,
-    ServoState, StatusSample, get_str, put_str, services,
+    ControlRequest, DurationStats, FaultCause, GainsReply, GainsRequest, PROTOCOL_VERSION,
+    RequestKind, ServoState, StatusSample, get_str, put_str, services,
 };
 
 /// Shows the status of a servo axis and sends it control-plane commands.
@@ -46,6 +46,31 @@ enum Command {
     },
     /// Ask the daemon to output its safe command and exit.
     Shutdown,
+    /// Read or set the ISMC gains κ, ε of the running loop.
+    Gains {
+        #[command(subcommand)]
+        op: GainsCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum GainsCommand {
+    /// Print the gains in force, their version and the cycle they took effect.
+    Get {
+        /// As one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Set κ and ε; the daemon checks them against its envelope and applies them at a cycle
+    /// boundary without resetting the law.
+    Set {
+        /// κ, N.
+        #[arg(long, allow_negative_numbers = true)]
+        kappa: f64,
+        /// ε, m/s.
+        #[arg(long, allow_negative_numbers = true)]
+        eps: f64,
+    },
 }
 
 fn main() -> ExitCode {
@@ -69,6 +94,7 @@ fn run(cli: &Cli) -> Result<(), String> {
         Command::Reset => (RequestKind::ResetFault, 0.0, None),
         Command::Shutdown => (RequestKind::Shutdown, 0.0, None),
         Command::Move { to, profile } => (RequestKind::Move, *to, profile.as_deref()),
+        Command::Gains { op } => return gains(&node, &cli.axis, op),
     };
     let mut req = ControlRequest::new(kind);
     req.timestamp_ns = ipc_types::monotonic_ns();
@@ -89,13 +115,52 @@ fn run(cli: &Cli) -> Result<(), String> {
     }
 }
 
+type Node = iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>;
+
 fn request(
-    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    node: &Node,
     axis: &str,
     req: ControlRequest,
-) -> Result<ControlReply, String> {
+) -> Result<ipc_types::ControlReply, String> {
     let client =
         services::control_client(node, axis, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
+    call(&client, req, axis)
+}
+
+fn gains(node: &Node, axis: &str, op: &GainsCommand) -> Result<(), String> {
+    let client = services::gains_client(node, axis, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
+    let req = match op {
+        GainsCommand::Get { .. } => GainsRequest::get(),
+        GainsCommand::Set { kappa, eps } => GainsRequest::set(*kappa, *eps),
+    };
+    let r: GainsReply = call(&client, req, axis)?;
+    if r.accepted != 1 {
+        return Err(get_str(&r.message).to_string());
+    }
+    match op {
+        GainsCommand::Get { json: true } => println!(
+            "{}",
+            serde_json::json!({"axis": axis, "kappa": r.kappa, "eps": r.eps, "version": r.version, "effective_cycle": r.effective_cycle})
+        ),
+        GainsCommand::Get { json: false } => println!(
+            "axis {axis}: kappa {} N  eps {} m/s  version {}  since cycle {}",
+            r.kappa, r.eps, r.version, r.effective_cycle
+        ),
+        GainsCommand::Set { .. } => println!("gains v{}: {}", r.version, get_str(&r.message)),
+    }
+    Ok(())
+}
+
+/// Sends one request and waits up to 5 s for the reply.
+fn call<Req, Rep>(
+    client: &iceoryx2::port::client::Client<iceoryx2::prelude::ipc::Service, Req, (), Rep, ()>,
+    req: Req,
+    axis: &str,
+) -> Result<Rep, String>
+where
+    Req: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend,
+    Rep: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend,
+{
     let pending = client
         .send_copy(req)
         .map_err(|e| format!("cannot send the request: {e:?}"))?;
@@ -115,11 +180,7 @@ fn request(
     }
 }
 
-fn status(
-    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    axis: &str,
-    json: bool,
-) -> Result<(), String> {
+fn status(node: &Node, axis: &str, json: bool) -> Result<(), String> {
     // Refuse early and clearly when no daemon serves the axis.
     services::control_client(node, axis, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
     let sub =
