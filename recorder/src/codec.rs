@@ -481,6 +481,40 @@ mod tests {
     }
 
     #[test]
+    fn random_bit_patterns_round_trip_exactly() {
+        let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+        let mut out = Vec::new();
+        for i in 0..200_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            // Every fourth one a small magnitude, where the shortest form has the most digits.
+            let v = if i % 4 == 0 {
+                f64::from_bits(x) * 1e-300
+            } else {
+                f64::from_bits(x)
+            };
+            if v.is_nan() {
+                continue;
+            }
+            out.clear();
+            v.write(&mut out);
+            let back: Value = serde_json::from_slice(&out).unwrap();
+            assert_eq!(
+                f64::read(&back).map(f64::to_bits),
+                Some(v.to_bits()),
+                "{v:e}"
+            );
+        }
+        // The value a parser without correct rounding got wrong by one bit.
+        let v = -1.1737679628884353e-10_f64;
+        out.clear();
+        v.write(&mut out);
+        let back: Value = serde_json::from_slice(&out).unwrap();
+        assert_eq!(f64::read(&back).map(f64::to_bits), Some(v.to_bits()));
+    }
+
+    #[test]
     fn the_json_is_plain_json_that_matches_its_schema_fields() {
         let mut out = Vec::new();
         Sample::Trace(trace()).write(&mut out);

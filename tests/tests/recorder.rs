@@ -1,0 +1,523 @@
+//! The recorder against the real stack: a 60 s realtime recording that the Python `mcap`
+//! package reads back sample for sample; kill -9, recover and info on cut-off files;
+//! rotation and a lockstep replay that reproduces the recorded trace exactly; clear errors
+//! on garbage input.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use ipc_types::TraceSample;
+use servo_tests::*;
+
+/// The tests that run a stack take turns: two cores do not run two stacks and a recorder
+/// each without the realtime one missing its deadlines.
+static STACK: Mutex<()> = Mutex::new(());
+
+fn one_stack() -> std::sync::MutexGuard<'static, ()> {
+    STACK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// SCHED_FIFO 80 on core 1, as deployed.
+const RT: &str = "cpu = 1\npriority = 80";
+
+/// A running plant and daemon for `axis`.
+struct Stack {
+    plant: Proc,
+    daemon: Proc,
+}
+
+fn start_stack(axis: &str, dir: &Path, rt: &str, lockstep: bool) -> Stack {
+    // A 50 ms watchdog: longer than the stalls of this VM while other builds run.
+    let dcfg = write(dir, "servo.toml", &ismc_daemon_config(axis, rt, 250));
+    let mut plant_cfg = wafer_plant_config(axis, 100, "");
+    if lockstep {
+        // Disabled, a lockstep loop runs the plant at full speed with zero force: without the
+        // −20 N wafer-exchange force it stays put until the test enables it.
+        plant_cfg = plant_cfg.replace("value = -20.0", "value = 0.0");
+    }
+    let pcfg = write(dir, "plant.toml", &plant_cfg);
+    let mut args = vec!["--config", dcfg.to_str().unwrap()];
+    if lockstep {
+        args.extend(["--clock", "lockstep"]);
+    }
+    // The daemon first: a plant that starts alone runs free (no command to wait for), and
+    // the daemon would then start by skipping to the newest of its samples.
+    let daemon = Proc::start("servo-daemon", &args, dir.join("servo.log"));
+    status(axis, Duration::from_secs(10));
+    let plant = Proc::start(
+        "plant-emulator",
+        &["--config", pcfg.to_str().unwrap()],
+        dir.join("plant.log"),
+    );
+    command_ok(axis, &["enable"]);
+    Stack { plant, daemon }
+}
+
+impl Stack {
+    /// Shuts the daemon down (its last trace samples go out first), then the plant.
+    fn stop(mut self, axis: &str) {
+        command_ok(axis, &["shutdown"]);
+        assert_eq!(
+            self.daemon.wait(Duration::from_secs(10)),
+            Some(0),
+            "{}",
+            self.daemon.log_text()
+        );
+        self.plant.terminate(Duration::from_secs(5));
+    }
+}
+
+/// Starts `recorder --axis AXIS record --out FILE extra..` and waits until it is subscribed.
+fn start_recorder(axis: &str, dir: &Path, out: &Path, extra: &[&str]) -> Proc {
+    let mut args = vec!["--axis", axis, "record", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let p = Proc::start("recorder", &args, dir.join("recorder.log"));
+    let t0 = Instant::now();
+    while !p.log_text().contains("recording axis") {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "recorder did not start: {}",
+            p.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    p
+}
+
+/// SIGTERM to the recorder: it must close its file and exit 0.
+fn stop_recorder(mut rec: Proc) {
+    assert_eq!(
+        rec.terminate(Duration::from_secs(20)),
+        Some(0),
+        "{}",
+        rec.log_text()
+    );
+}
+
+/// `recorder args..`: (exit code, stdout, stderr). The code is `None` if a signal (an abort
+/// on panic) ended it.
+fn recorder(args: &[&str]) -> (Option<i32>, String, String) {
+    let out = run("recorder", args);
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn info_json(file: &Path) -> serde_json::Value {
+    let (code, out, err) = recorder(&["info", file.to_str().unwrap(), "--json"]);
+    assert_eq!(code, Some(0), "info {}: {err}", file.display());
+    serde_json::from_str(out.trim()).expect("info JSON")
+}
+
+/// Messages on the channel whose topic ends with `/stream`.
+fn channel_count(info: &serde_json::Value, stream: &str) -> u64 {
+    info["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| {
+            c["topic"]
+                .as_str()
+                .unwrap()
+                .ends_with(&format!("/{stream}"))
+        })
+        .map(|c| c["messages"].as_u64().unwrap())
+        .unwrap_or(0)
+}
+
+/// The 120-byte `#[repr(C)]` layout of a trace sample, little-endian (what the Python reader
+/// packs), so samples compare bit for bit, NaN included.
+fn pack(t: &TraceSample) -> Vec<u8> {
+    let mut v = Vec::with_capacity(120);
+    v.extend(t.cycle.to_le_bytes());
+    v.extend(t.timestamp_ns.to_le_bytes());
+    for x in [
+        t.r_m, t.v_mps, t.a_mps2, t.y_m, t.e_m, t.sliding, t.u_ff_n, t.u_fb_n, t.u_sw_n, t.u_n,
+    ] {
+        v.extend(x.to_le_bytes());
+    }
+    v.extend(t.gains_version.to_le_bytes());
+    v.extend(t.profile_start_cycle.to_le_bytes());
+    v.extend(t.state.to_le_bytes());
+    v.extend(t.flags.to_le_bytes());
+    v
+}
+
+/// Forward jumps of the cycle number in what the daemon published, as (count, cycles
+/// missing): the gaps a faithful recording reports.
+fn source_gaps(samples: &[TraceSample]) -> (u64, u64) {
+    samples
+        .windows(2)
+        .filter(|w| w[1].cycle > w[0].cycle + 1)
+        .fold((0, 0), |(n, m), w| (n + 1, m + w[1].cycle - w[0].cycle - 1))
+}
+
+/// The gaps `info` reports for `stream`, as (count, cycles missing).
+fn reported_gaps(info: &serde_json::Value, stream: &str) -> (u64, u64) {
+    let g = &info["gaps"][stream];
+    (g[0].as_u64().unwrap_or(0), g[1].as_u64().unwrap_or(0))
+}
+
+/// Asserts that `got` holds exactly `want`, bit for bit, naming the first sample that differs.
+fn assert_same_trace(got: &[u8], want: &[TraceSample], what: &str) {
+    assert_eq!(got.len(), want.len() * 120, "{what}: sample count");
+    if let Some(i) = (0..want.len()).find(|&i| got[i * 120..(i + 1) * 120] != pack(&want[i])) {
+        panic!(
+            "{what}: sample {i} differs: sent {:?}, got bytes {:?}",
+            want[i],
+            &got[i * 120..(i + 1) * 120]
+        );
+    }
+}
+
+fn packed(samples: &[TraceSample]) -> Vec<u8> {
+    samples.iter().flat_map(pack).collect()
+}
+
+/// The Python of a virtual environment with the `mcap` package: `$MCAP_PYTHON` (set by
+/// .ci/run), else one made under target/ on first use.
+fn mcap_python() -> PathBuf {
+    if let Some(p) = std::env::var_os("MCAP_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let venv = bin_dir().join("..").join("mcap-venv");
+    let py = venv.join("bin").join("python");
+    let ok = |py: &Path| {
+        Command::new(py)
+            .args(["-c", "import mcap, zstandard"])
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !ok(&py) {
+        let made = Command::new("python3")
+            .args(["-m", "venv", venv.to_str().unwrap()])
+            .status()
+            .expect("python3 -m venv");
+        assert!(made.success(), "python3 -m venv failed");
+        let pip = Command::new(venv.join("bin").join("pip"))
+            .args(["install", "-q", "mcap", "zstandard"])
+            .status()
+            .expect("pip");
+        assert!(pip.success(), "pip install mcap zstandard failed");
+    }
+    py
+}
+
+#[test]
+fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_exactly() {
+    let _turn = one_stack();
+    let axis = axis("rec-60s");
+    let dir = scratch(&axis);
+    let file = dir.join("run.mcap");
+    // The test's own subscriber sees what the daemon published, independently of the recorder.
+    let live = record_trace(&axis);
+    let dcfg = write(&dir, "servo.toml", &ismc_daemon_config(&axis, RT, 250));
+    let rec = start_recorder(
+        &axis,
+        &dir,
+        &file,
+        &["--daemon-config", dcfg.to_str().unwrap()],
+    );
+    let stack = start_stack(&axis, &dir, RT, false);
+    let t0 = Instant::now();
+    let mut to = 0.2;
+    while t0.elapsed() < Duration::from_secs(60) {
+        // What is recorded is checked, not the loop: should a stall of this shared VM fault
+        // it, reset and go on.
+        if !tuner(&axis, &["move", "--to", &to.to_string()]).0 {
+            tuner(&axis, &["reset"]);
+            tuner(&axis, &["enable"]);
+        }
+        to = 0.2 - to;
+        std::thread::sleep(Duration::from_millis(2500));
+    }
+    stack.stop(&axis);
+    std::thread::sleep(Duration::from_millis(300));
+    stop_recorder(rec);
+    let live = live.finish();
+    assert!(
+        live.len() > 55 * 5000,
+        "the daemon published {} trace samples in 60 s",
+        live.len()
+    );
+
+    let info = info_json(&file);
+    assert_eq!(info["complete"], true, "{info}");
+    assert_eq!(info["summary"], true, "{info}");
+    // Every sample the daemon published is in the file, so the gaps the file reports are
+    // exactly those of the daemon's own stream (none when the plant keeps up).
+    let gaps = source_gaps(&live);
+    eprintln!(
+        "gaps in the published trace: {gaps:?}; reported: {}",
+        info["gaps"]
+    );
+    assert_eq!(
+        reported_gaps(&info, "trace"),
+        gaps,
+        "{}",
+        info["gap_events"]
+    );
+    assert_eq!(
+        reported_gaps(&info, "encoder"),
+        (0, 0),
+        "{}",
+        info["gap_events"]
+    );
+    assert_eq!(channel_count(&info, "trace"), live.len() as u64);
+    assert!(channel_count(&info, "encoder") as f64 > 0.9 * live.len() as f64);
+    assert!(channel_count(&info, "status") > 500);
+    assert_eq!(info["metadata"]["recorder"]["axis"], axis.as_str());
+    assert_eq!(info["metadata"]["daemon"]["law"], "ismc-smc");
+    assert_eq!(info["metadata"]["daemon"]["clock"], "realtime");
+    assert!(
+        info["metadata"]["daemon.config"]["toml"]
+            .as_str()
+            .unwrap()
+            .contains("kappa = 40.0")
+    );
+    let states = info["state_changes"].as_array().unwrap();
+    assert_eq!(states[0]["to"], "enabled", "{info}");
+
+    // A reader written by others: the Python mcap package.
+    let bin = dir.join("trace.bin");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/read_trace.py");
+    let out = Command::new(mcap_python())
+        .args([
+            script.to_str().unwrap(),
+            file.to_str().unwrap(),
+            bin.to_str().unwrap(),
+        ])
+        .output()
+        .expect("python");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let py: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("the Python reader's JSON");
+    eprintln!(
+        "60 s at 5 kHz: daemon published {} trace samples; recorded {py}",
+        live.len()
+    );
+    assert_eq!(py["trace"], live.len() as u64);
+    assert_eq!(py["encodings"], serde_json::json!(["jsonschema/json"]));
+    assert_eq!(py["statistics_message_count"], info["messages"]);
+    let decoded = std::fs::read(&bin).expect("trace.bin");
+    assert_same_trace(&decoded, &live, "decoded by Python");
+}
+
+#[test]
+fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid() {
+    let _turn = one_stack();
+    let axis = axis("rec-kill9");
+    let dir = scratch(&axis);
+    let file = dir.join("cut.mcap");
+    let mut rec = start_recorder(&axis, &dir, &file, &[]);
+    let stack = start_stack(&axis, &dir, "", true);
+    command_ok(&axis, &["move", "--to", "0.2"]);
+    // A few complete chunks, then the crash.
+    let t0 = Instant::now();
+    while std::fs::metadata(&file).map_or(0, |m| m.len()) < 1 << 20 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the recording does not grow"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    rec.kill9();
+    stack.stop(&axis);
+
+    let (code, out, err) = recorder(&["info", file.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.contains("TRUNCATED"), "{out}");
+    assert!(err.contains("recover"), "{err}");
+    let cut = info_json(&file);
+    assert_eq!(cut["complete"], false);
+    assert!(cut["chunks"].as_u64().unwrap() >= 2, "{cut}");
+    let cut_trace = channel_count(&cut, "trace");
+    assert!(cut_trace > 1000, "{cut}");
+
+    let fixed = dir.join("fixed.mcap");
+    let (code, out, err) = recorder(&["recover", file.to_str().unwrap(), fixed.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.contains("lost"), "{out}");
+    let info = info_json(&fixed);
+    assert_eq!(info["complete"], true, "{info}");
+    assert_eq!(info["summary"], true, "{info}");
+    assert_eq!(info["chunks"], cut["chunks"]);
+    // Every message of every complete chunk, and the metadata.
+    assert_eq!(info["messages"], cut["messages"]);
+    assert_eq!(channel_count(&info, "trace"), cut_trace);
+    assert_eq!(info["metadata"]["recorder"]["axis"], axis.as_str());
+    assert_eq!(info["gaps"], cut["gaps"], "{info}");
+
+    // The cut file cut again anywhere, and a damaged chunk: a partial summary or a clear
+    // error, never a crash.
+    let bytes = std::fs::read(&file).unwrap();
+    let mut damaged = bytes.clone();
+    let mid = damaged.len() / 2;
+    for b in &mut damaged[mid..mid + 64] {
+        *b ^= 0x5a;
+    }
+    let mut cases = vec![("damaged".to_string(), damaged)];
+    for n in [9, 17, 100, 4096, bytes.len() / 3, bytes.len() - 1] {
+        cases.push((format!("first {n} bytes"), bytes[..n].to_vec()));
+    }
+    for (what, data) in cases {
+        let p = dir.join("case.mcap");
+        std::fs::write(&p, &data).unwrap();
+        let p = p.to_str().unwrap();
+        let out_file = dir.join("case-out.mcap");
+        for args in [
+            vec!["info", p],
+            vec!["info", p, "--json"],
+            vec!["recover", p, out_file.to_str().unwrap()],
+        ] {
+            let (code, _, err) = recorder(&args);
+            assert_eq!(code, Some(0), "{what}: recorder {args:?}: {err}");
+            assert!(!err.contains("panicked"), "{what}: {err}");
+        }
+        assert_eq!(info_json(&out_file)["complete"], true, "{what}");
+    }
+}
+
+#[test]
+fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace() {
+    let _turn = one_stack();
+    let axis = axis("rec-rot");
+    let dir = scratch(&axis);
+    let file = dir.join("rot.mcap");
+    let live = record_trace(&axis);
+    let rec = start_recorder(&axis, &dir, &file, &["--max-size", "1M"]);
+    let stack = start_stack(&axis, &dir, RT, false);
+    command_ok(&axis, &["move", "--to", "0.2"]);
+    std::thread::sleep(Duration::from_secs(4));
+    stack.stop(&axis);
+    std::thread::sleep(Duration::from_millis(300));
+    stop_recorder(rec);
+    let live = live.finish();
+    assert!(live.len() > 15_000, "{} trace samples", live.len());
+
+    // The parts: rot-000.mcap, rot-001.mcap, ..., each closed properly, gap-free across
+    // the boundaries, and together exactly the published trace.
+    let parts: Vec<PathBuf> = (0..)
+        .map(|i| dir.join(format!("rot-{i:03}.mcap")))
+        .take_while(|p| p.exists())
+        .collect();
+    assert!(parts.len() >= 2, "{parts:?}");
+    let mut total = 0;
+    let mut gaps = (0, 0);
+    for p in &parts {
+        let info = info_json(p);
+        assert_eq!(info["complete"], true, "{}", p.display());
+        assert_eq!(
+            reported_gaps(&info, "encoder"),
+            (0, 0),
+            "{}: {info}",
+            p.display()
+        );
+        assert_eq!(info["metadata"]["daemon"]["clock"], "realtime");
+        let g = reported_gaps(&info, "trace");
+        gaps = (gaps.0 + g.0, gaps.1 + g.1);
+        total += channel_count(&info, "trace");
+    }
+    assert_eq!(total, live.len() as u64);
+    assert_eq!(gaps, source_gaps(&live));
+
+    // Replayed part after part onto another axis, in lockstep: the same samples, bit for bit.
+    let other = servo_tests::axis("rec-rot-replay");
+    let replayed = record_trace(&other);
+    for p in &parts {
+        let (code, out, err) = recorder(&[
+            "--axis",
+            &other,
+            "replay",
+            p.to_str().unwrap(),
+            "--lockstep",
+        ]);
+        assert_eq!(code, Some(0), "{err}");
+        assert!(out.contains(&format!("replayed on axis {other}")), "{out}");
+    }
+    let replayed = replayed.finish();
+    assert_same_trace(&packed(&replayed), &live, "replayed");
+}
+
+#[test]
+fn garbage_input_gets_a_one_line_error_and_a_non_zero_exit() {
+    let axis = axis("rec-garbage");
+    let dir = scratch(&axis);
+    let mut noise = Vec::new();
+    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+    for _ in 0..4096 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        noise.push(x as u8);
+    }
+    let magic = b"\x89MCAP0\r\n".to_vec();
+    let huge_record = [magic.clone(), vec![0x06], u64::MAX.to_le_bytes().to_vec()].concat();
+    let cases: Vec<(&str, Vec<u8>)> = vec![
+        ("empty", Vec::new()),
+        ("text", b"hello, this is not a recording\n".to_vec()),
+        ("noise", noise.clone()),
+    ];
+    let missing = dir.join("does-not-exist.mcap");
+    let mut paths = vec![missing.clone()];
+    for (name, data) in &cases {
+        paths.push(write_bytes(&dir, name, data));
+    }
+    for p in &paths {
+        let p = p.to_str().unwrap();
+        let out = dir.join("out.mcap");
+        for args in [
+            vec!["info", p],
+            vec!["info", p, "--json"],
+            vec!["--axis", &axis, "replay", p, "--lockstep"],
+            vec!["recover", p, out.to_str().unwrap()],
+        ] {
+            let (code, _, err) = recorder(&args);
+            assert_eq!(code, Some(1), "recorder {args:?}: {err}");
+            assert_eq!(err.trim().lines().count(), 1, "recorder {args:?}: {err}");
+            assert!(err.starts_with("recorder: "), "{err}");
+        }
+    }
+    // MCAP magic and then garbage: not a recording that holds anything, said clearly.
+    for (name, data) in [
+        ("magic-noise", [magic.clone(), noise].concat()),
+        ("magic-huge-record", huge_record),
+    ] {
+        let p = write_bytes(&dir, name, &data);
+        let p = p.to_str().unwrap();
+        let (code, out, err) = recorder(&["info", p]);
+        assert_eq!(code, Some(0), "{name}: {err}");
+        assert!(
+            out.contains("TRUNCATED") && out.contains("messages:  0"),
+            "{out}"
+        );
+        let (code, _, err) = recorder(&["--axis", &axis, "replay", p]);
+        assert_eq!(code, Some(1), "{name}: {err}");
+        assert!(err.contains("no servo stream"), "{err}");
+    }
+    let (code, _, err) = recorder(&[
+        "--axis",
+        &axis,
+        "record",
+        "--out",
+        "x.mcap",
+        "--max-size",
+        "lots",
+    ]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("expected a positive number of bytes"), "{err}");
+}
+
+fn write_bytes(dir: &Path, name: &str, data: &[u8]) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, data).unwrap();
+    p
+}
