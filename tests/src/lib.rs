@@ -1,1 +1,401 @@
-//! Helpers for the end-to-end tests.
+//! Helpers for the end-to-end tests: locate the real binaries, write per-test configs,
+//! start and stop processes, talk to the daemon with `tuner-client`, and watch the axis's
+//! services from the test process.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use ipc_types::{EncoderSample, PROTOCOL_VERSION, TraceSample, services};
+
+/// The directory of the release binaries (`cargo build --workspace --release`).
+pub fn bin_dir() -> PathBuf {
+    // target/release/deps/<test binary> -> target/release
+    let exe = std::env::current_exe().expect("test binary path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .to_path_buf()
+}
+
+/// A binary of the workspace; panics with the command to run if it is not built.
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: run `cargo build --workspace --release` first",
+        p.display()
+    );
+    p
+}
+
+/// The loop thread at SCHED_FIFO 80 on core 1 (the emulators run at 70 on core 0), so that
+/// builds running beside the tests do not starve the loop.
+pub const RT: &str = "cpu = 1\npriority = 80";
+
+/// A unique axis name for one test (tests run in parallel).
+pub fn axis(test: &str) -> String {
+    let mut a = format!("t{}-{test}", std::process::id());
+    a.truncate(32);
+    a
+}
+
+/// A scratch directory for one test.
+pub fn scratch(axis: &str) -> PathBuf {
+    let d = std::env::temp_dir().join("servo-tests").join(axis);
+    std::fs::create_dir_all(&d).expect("scratch dir");
+    d
+}
+
+/// Writes `text` to `dir/name` and returns the path.
+pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).expect("write config");
+    p
+}
+
+/// A daemon config for the wafer stage (ISMC, SMC mode, the wafer-exchange move).
+pub fn ismc_daemon_config(axis: &str, extra_rt: &str, max_bad_cycles: u32) -> String {
+    format!(
+        r#"axis = "{axis}"
+rate_hz = 5000.0
+[law]
+law = "ismc"
+mode = "smc"
+kappa = 40.0
+eps = 0.02
+[realtime]
+lock_memory = false
+{extra_rt}
+[watchdog]
+max_bad_cycles = {max_bad_cycles}
+max_sample_age_us = 50000
+lockstep_timeout_ms = 100
+[limits]
+position_m = 1.0
+error_m = 0.5
+command_n = 10000.0
+[profiles.default]
+velocity_mps = 1.0
+accel_mps2 = 10.0
+jerk_mps3 = 1000.0
+[profiles.slow]
+velocity_mps = 0.05
+accel_mps2 = 0.5
+jerk_mps3 = 50.0
+"#
+    )
+}
+
+/// A daemon config for the linear-motor stage (PFVSTA, the Fig. 6 gains) at 10 kHz.
+pub fn pfvsta_daemon_config(axis: &str, extra_rt: &str, max_bad_cycles: u32) -> String {
+    format!(
+        r#"axis = "{axis}"
+rate_hz = 10000.0
+[law]
+law = "pfvsta"
+k1 = 33.0
+k2 = 10000.0
+xi = 0.5
+a = 0.5
+h1 = {{ per_accel = 0.01, base = 40.0 }}
+h2 = {{ per_accel = 0.01, base = 20.0 }}
+[realtime]
+lock_memory = false
+{extra_rt}
+[watchdog]
+max_bad_cycles = {max_bad_cycles}
+max_sample_age_us = 50000
+lockstep_timeout_ms = 100
+[limits]
+position_m = 1.0
+error_m = 0.05
+command_n = 100.0
+[profiles.default]
+velocity_mps = 0.1
+accel_mps2 = 10.0
+jerk_mps3 = 2000.0
+"#
+    )
+}
+
+/// The wafer-stage emulator config: f_d = −20 N, 1 nm noise (seed 5000).
+pub fn wafer_plant_config(axis: &str, timeout_cycles: u64, faults: &str) -> String {
+    format!(
+        r#"axis = "{axis}"
+[plant]
+model = "seed000"
+[stage]
+force_disturbance_n = {{ at_s = 0.0, value = -20.0 }}
+noise_std_m = 1e-9
+noise_seed = 5000
+[watchdog]
+command_timeout_cycles = {timeout_cycles}
+[realtime]
+cpu = 0
+priority = 70
+[poll]
+spin_us = 20
+sleep_us = 10
+{faults}
+"#
+    )
+}
+
+/// The linear-motor emulator config: the 0.1 V step disturbance at 0.2 s, 0.1 µm noise.
+pub fn linear_plant_config(axis: &str, timeout_cycles: u64) -> String {
+    format!(
+        r#"axis = "{axis}"
+[plant]
+model = "seed002"
+rate_hz = 10000.0
+[stage]
+force_disturbance_n = {{ at_s = 0.2, value = 0.1 }}
+noise_std_m = 1e-7
+noise_seed = 2
+[watchdog]
+command_timeout_cycles = {timeout_cycles}
+[realtime]
+cpu = 0
+priority = 70
+[poll]
+spin_us = 20
+sleep_us = 10
+"#
+    )
+}
+
+/// A process started by a test; killed (SIGKILL) when dropped if still running.
+pub struct Proc {
+    /// The child.
+    pub child: Child,
+    /// Where its stderr goes.
+    pub log: PathBuf,
+}
+
+impl Proc {
+    /// Starts `bin args`, stderr to `log`.
+    pub fn start(bin_name: &str, args: &[&str], log: PathBuf) -> Self {
+        let f = std::fs::File::create(&log).expect("log file");
+        let child = Command::new(bin(bin_name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(f)
+            .spawn()
+            .expect("spawn");
+        Self { child, log }
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// SIGKILL, and reap.
+    pub fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// SIGTERM, then wait up to `timeout` for the exit; returns its status code.
+    pub fn terminate(&mut self, timeout: Duration) -> Option<i32> {
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(self.pid().to_string())
+            .status();
+        self.wait(timeout)
+    }
+
+    /// Waits up to `timeout` for the exit.
+    pub fn wait(&mut self, timeout: Duration) -> Option<i32> {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                return s.code();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    /// The stderr written so far.
+    pub fn log_text(&self) -> String {
+        let mut s = String::new();
+        if let Ok(mut f) = std::fs::File::open(&self.log) {
+            let _ = f.read_to_string(&mut s);
+        }
+        s
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.kill9();
+        }
+    }
+}
+
+/// Runs a binary to completion.
+pub fn run(bin_name: &str, args: &[&str]) -> Output {
+    Command::new(bin(bin_name))
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run")
+}
+
+/// `tuner-client --axis AXIS args...`: (accepted, stdout+stderr).
+pub fn tuner(axis: &str, args: &[&str]) -> (bool, String) {
+    let mut a = vec!["--axis", axis];
+    a.extend_from_slice(args);
+    let out = run("tuner-client", &a);
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+/// The daemon's status as JSON (waits up to `timeout` for a daemon to answer).
+pub fn status(axis: &str, timeout: Duration) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        let (ok, text) = tuner(axis, &["status", "--json"]);
+        if ok {
+            return serde_json::from_str(text.trim()).expect("status JSON");
+        }
+        assert!(t0.elapsed() < timeout, "no status from axis {axis}: {text}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Waits until `cond(status)` holds; returns the status that satisfied it.
+pub fn wait_status(
+    axis: &str,
+    timeout: Duration,
+    what: &str,
+    cond: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        let s = status(axis, timeout);
+        if cond(&s) {
+            return s;
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "timed out waiting for {what}; last status {s}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Sends a control command that must be accepted; retries while the daemon reports no
+/// sample yet (the plant is starting). Returns the daemon's message.
+pub fn command_ok(axis: &str, args: &[&str]) -> String {
+    let t0 = Instant::now();
+    loop {
+        let (ok, text) = tuner(axis, args);
+        if ok {
+            return text;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "tuner-client {args:?} refused: {text}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The last number in a message such as "enabled at cycle 1234".
+pub fn cycle_in(msg: &str) -> u64 {
+    msg.split_whitespace()
+        .filter_map(|w| w.trim_matches(|c: char| !c.is_ascii_digit()).parse().ok())
+        .last()
+        .expect("a cycle number")
+}
+
+/// Collects every sample of a service of the axis on a thread of the test process.
+pub struct Recorder<T> {
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<Vec<T>>>,
+}
+
+impl<T: Send + 'static> Recorder<T> {
+    /// Stops and returns what was collected.
+    pub fn finish(mut self) -> Vec<T> {
+        self.stop.store(true, Ordering::SeqCst);
+        self.handle
+            .take()
+            .expect("running")
+            .join()
+            .expect("recorder thread")
+    }
+}
+
+fn recorder<T: Copy + Send + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
+    axis: &str,
+    open: fn(
+        &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+        &str,
+    ) -> iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, T, ()>,
+) -> Recorder<T> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = Arc::clone(&stop);
+    let axis = axis.to_string();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let handle = std::thread::spawn(move || {
+        let node = services::node(&format!("test-recorder.{axis}")).expect("node");
+        let sub = open(&node, &axis);
+        tx.send(()).expect("ready");
+        let mut v = Vec::with_capacity(1 << 20);
+        loop {
+            let stopping = s2.load(Ordering::SeqCst);
+            let mut got = false;
+            while let Ok(Some(s)) = sub.receive() {
+                v.push(*s.payload());
+                got = true;
+            }
+            if stopping {
+                break;
+            }
+            if !got {
+                std::thread::sleep(Duration::from_micros(50));
+            }
+        }
+        v
+    });
+    rx.recv().expect("recorder ready");
+    Recorder {
+        stop,
+        handle: Some(handle),
+    }
+}
+
+/// Records the trace of `axis`.
+pub fn record_trace(axis: &str) -> Recorder<TraceSample> {
+    recorder(axis, |n, a| {
+        services::trace_subscriber(n, a, PROTOCOL_VERSION).expect("trace subscriber")
+    })
+}
+
+/// Records the encoder samples of `axis`.
+pub fn record_encoder(axis: &str) -> Recorder<EncoderSample> {
+    recorder(axis, |n, a| {
+        services::encoder_subscriber(n, a, PROTOCOL_VERSION).expect("encoder subscriber")
+    })
+}
+
+/// The newest command on the axis (None if no daemon ever created the channel).
+pub fn current_command(axis: &str) -> Option<ipc_types::ActuatorCommand> {
+    let node = services::node(&format!("test-command.{axis}")).ok()?;
+    let r = services::command_reader(&node, axis, PROTOCOL_VERSION).ok()??;
+    Some(r.read())
+}
