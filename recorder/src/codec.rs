@@ -16,7 +16,8 @@
 use std::io::Write;
 
 use ipc_types::{
-    ActuatorCommand, DurationStats, EncoderSample, SetpointSample, StatusSample, TraceSample,
+    ActuatorCommand, DurationStats, EncoderSample, GainsReply, SetpointSample, StatusSample,
+    TraceSample,
 };
 use serde_json::{Map, Value, json};
 
@@ -174,6 +175,17 @@ json_struct!(TraceSample {
     state,
     flags,
 });
+json_struct!(GainsReply {
+    cycle,
+    timestamp_ns,
+    protocol,
+    accepted,
+    version,
+    effective_cycle,
+    kappa,
+    eps,
+    message,
+});
 json_struct!(DurationStats {
     count,
     min_ns,
@@ -225,18 +237,23 @@ pub enum Stream {
     Setpoint,
     /// `servo/<axis>/status`: [`StatusSample`], about 10 Hz.
     Status,
+    /// `servo/<axis>/gains`: the daemon's [`GainsReply`] to the recorder's own query, made
+    /// at the start and whenever the gains version in the trace or status changes (the gains
+    /// service is request-response: the recorder cannot overhear the tuner's requests).
+    Gains,
     /// The recorder's own events: gaps, gains changes, state changes, faults.
     Events,
 }
 
 impl Stream {
     /// Every stream, in channel order.
-    pub const ALL: [Stream; 6] = [
+    pub const ALL: [Stream; 7] = [
         Stream::Trace,
         Stream::Encoder,
         Stream::Command,
         Stream::Setpoint,
         Stream::Status,
+        Stream::Gains,
         Stream::Events,
     ];
 
@@ -248,6 +265,7 @@ impl Stream {
             Stream::Command => "command",
             Stream::Setpoint => "setpoint",
             Stream::Status => "status",
+            Stream::Gains => "gains",
             Stream::Events => "events",
         }
     }
@@ -260,6 +278,7 @@ impl Stream {
             Stream::Command => "servo.ActuatorCommand",
             Stream::Setpoint => "servo.SetpointSample",
             Stream::Status => "servo.StatusSample",
+            Stream::Gains => "servo.GainsReply",
             Stream::Events => "servo.RecorderEvent",
         }
     }
@@ -301,6 +320,10 @@ impl Stream {
                 StatusSample::schema(),
                 "the servo daemon's status (ipc_types::StatusSample)",
             ),
+            Stream::Gains => (
+                GainsReply::schema(),
+                "the gains in force, as the daemon reported them (ipc_types::GainsReply)",
+            ),
             Stream::Events => (event_schema(), "an event the recorder saw in the streams"),
         };
         if let Some(o) = schema.as_object_mut() {
@@ -324,6 +347,8 @@ pub enum Sample {
     Setpoint(SetpointSample),
     /// A status sample (boxed: four times the size of the others, and only 10 Hz).
     Status(Box<StatusSample>),
+    /// The gains in force.
+    Gains(Box<GainsReply>),
 }
 
 impl Sample {
@@ -335,6 +360,7 @@ impl Sample {
             Sample::Command(_) => Stream::Command,
             Sample::Setpoint(_) => Stream::Setpoint,
             Sample::Status(_) => Stream::Status,
+            Sample::Gains(_) => Stream::Gains,
         }
     }
 
@@ -346,6 +372,7 @@ impl Sample {
             Sample::Command(s) => s.timestamp_ns,
             Sample::Setpoint(s) => s.timestamp_ns,
             Sample::Status(s) => s.timestamp_ns,
+            Sample::Gains(s) => s.timestamp_ns,
         }
     }
 
@@ -357,6 +384,7 @@ impl Sample {
             Sample::Command(s) => s.write(out),
             Sample::Setpoint(s) => s.write(out),
             Sample::Status(s) => s.write(out),
+            Sample::Gains(s) => s.write(out),
         }
     }
 
@@ -369,6 +397,7 @@ impl Sample {
             Stream::Command => Sample::Command(Field::read(&v)?),
             Stream::Setpoint => Sample::Setpoint(Field::read(&v)?),
             Stream::Status => Sample::Status(Box::new(Field::read(&v)?)),
+            Stream::Gains => Sample::Gains(Box::new(Field::read(&v)?)),
             Stream::Events => return None,
         })
     }

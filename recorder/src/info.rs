@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::codec::{Event, Stream};
+use crate::codec::{Event, Sample, Stream};
 use crate::read::{End, Item, scan};
 
 /// Events of one kind listed in full; beyond this only counted.
@@ -59,12 +59,27 @@ pub struct FileInfo {
     pub gap_events: Vec<Event>,
     /// Gains changes (the first ones).
     pub gains_changes: Vec<Event>,
+    /// The gains behind each version, as the daemon reported them.
+    pub gains: Vec<GainsValues>,
     /// State changes (the first ones) and their total.
     pub state_changes: Vec<Event>,
     /// All state changes.
     pub state_change_count: u64,
     /// Faults (the first ones).
     pub faults: Vec<Event>,
+}
+
+/// The gains of one version.
+#[derive(Debug, Clone, Serialize)]
+pub struct GainsValues {
+    /// Version (0 = the configured ones).
+    pub version: u64,
+    /// First cycle computed with them.
+    pub effective_cycle: u64,
+    /// κ, N.
+    pub kappa: f64,
+    /// ε, m/s.
+    pub eps: f64,
 }
 
 /// Where a cut-off file stops.
@@ -102,6 +117,7 @@ pub fn info(path: &Path) -> Result<FileInfo, String> {
         gaps: BTreeMap::new(),
         gap_events: Vec::new(),
         gains_changes: Vec::new(),
+        gains: Vec::new(),
         state_changes: Vec::new(),
         state_change_count: 0,
         faults: Vec::new(),
@@ -135,6 +151,18 @@ pub fn info(path: &Path) -> Result<FileInfo, String> {
                 }
                 fi.messages += 1;
                 widen(&mut fi.log_time_ns, header.log_time);
+                if channel.stream == Some(Stream::Gains) {
+                    if let Some(Sample::Gains(g)) = Sample::read(Stream::Gains, data) {
+                        if !fi.gains.iter().any(|v| v.version == g.version) {
+                            fi.gains.push(GainsValues {
+                                version: g.version,
+                                effective_cycle: g.effective_cycle,
+                                kappa: g.kappa,
+                                eps: g.eps,
+                            });
+                        }
+                    }
+                }
                 if channel.stream == Some(Stream::Events) {
                     if let Ok(ev) = serde_json::from_slice::<Event>(data) {
                         note_event(&mut fi, ev);
@@ -294,6 +322,12 @@ pub fn render(fi: &FileInfo) -> String {
                 "  cycle {cycle}: version {from_version} -> {to_version}"
             ));
         }
+    }
+    for g in &fi.gains {
+        line(format!(
+            "  version {}: kappa {} N, eps {} m/s, from cycle {}",
+            g.version, g.kappa, g.eps, g.effective_cycle
+        ));
     }
     line(format!("states:    {} changes", fi.state_change_count));
     for ev in &fi.state_changes {

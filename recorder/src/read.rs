@@ -5,13 +5,18 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use mcap::read::{ChunkReader, parse_record};
+use mcap::read::parse_record;
 use mcap::records::{MessageHeader, Metadata, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use crate::codec::Stream;
 
 /// The 8 bytes an MCAP file starts and ends with.
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+/// Largest uncompressed chunk accepted (this recorder writes 1 MiB chunks; other writers'
+/// are rarely above a few MiB).
+const MAX_CHUNK_BYTES: u64 = 256 << 20;
 
 /// A channel of the file, as its Channel and Schema records describe it.
 #[derive(Debug, Clone)]
@@ -159,25 +164,31 @@ pub fn scan(buf: &[u8], mut on: impl FnMut(Item<'_>) -> bool) -> Result<ScanRepo
                 return Ok(report);
             }
             Record::Chunk { header, data } => {
+                // The reader allocates what a chunk header claims: check the claim first,
+                // so a damaged header is an error and not an out-of-memory abort.
+                if header.compressed_size != data.len() as u64
+                    || header.uncompressed_size > MAX_CHUNK_BYTES
+                {
+                    report.end = truncated(
+                        at,
+                        format!(
+                            "damaged chunk header ({} bytes compressed, {} claimed, {} uncompressed claimed)",
+                            data.len(),
+                            header.compressed_size,
+                            header.uncompressed_size
+                        ),
+                    );
+                    return Ok(report);
+                }
                 // Read the whole chunk before handing out any of it: a damaged chunk is lost
                 // whole, and what `on` saw is exactly the complete chunks.
-                let mut inner = Vec::new();
-                let reader = match ChunkReader::new(header, &data) {
+                let inner = match chunk_records(&buf[at..start + body.len()]) {
                     Ok(r) => r,
                     Err(e) => {
-                        report.end = truncated(at, format!("unreadable chunk: {e}"));
+                        report.end = truncated(at, format!("damaged chunk: {e}"));
                         return Ok(report);
                     }
                 };
-                for r in reader {
-                    match r {
-                        Ok(r) => inner.push(r),
-                        Err(e) => {
-                            report.end = truncated(at, format!("damaged chunk: {e}"));
-                            return Ok(report);
-                        }
-                    }
-                }
                 for r in inner {
                     if go_on {
                         go_on = handle(r, &mut schemas, &mut channels, &mut on);
@@ -196,6 +207,35 @@ pub fn scan(buf: &[u8], mut on: impl FnMut(Item<'_>) -> bool) -> Result<ScanRepo
         }
         at = start + body.len();
     }
+}
+
+/// The records inside one chunk record (opcode, length and body), decompressed with its CRC
+/// checked. Every record inside is held to [`MAX_CHUNK_BYTES`]: the reader allocates what a
+/// record claims, and a damaged chunk must be an error, not an out-of-memory abort.
+fn chunk_records(record: &[u8]) -> Result<Vec<Record<'static>>, mcap::McapError> {
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_record_length_limit(MAX_CHUNK_BYTES as usize)
+            .with_validate_chunk_crcs(true),
+    );
+    let mut input = record;
+    let mut out = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event? {
+            LinearReadEvent::ReadRequest(n) => {
+                let n = n.min(input.len());
+                reader.insert(n).copy_from_slice(&input[..n]);
+                reader.notify_read(n);
+                input = &input[n..];
+            }
+            LinearReadEvent::Record { data, opcode } => {
+                out.push(parse_record(opcode, data)?.into_owned());
+            }
+        }
+    }
+    Ok(out)
 }
 
 fn handle(

@@ -132,6 +132,7 @@ pub fn record(cfg: &RecordConfig, stop: &AtomicBool) -> Result<Totals, String> {
         })
         .map_err(|e| format!("cannot start the writer thread: {e}"))?;
 
+    let mut gains = GainsWatch::default();
     let mut last_command: Option<(u64, u64)> = None;
     let mut last_try = Instant::now();
     let mut batch: Batch = Vec::with_capacity(1024);
@@ -170,6 +171,7 @@ pub fn record(cfg: &RecordConfig, stop: &AtomicBool) -> Result<Totals, String> {
             }
             None => {}
         }
+        gains.poll(&node, axis, &mut batch);
         if batch.is_empty() {
             std::thread::sleep(IDLE_SLEEP);
         } else {
@@ -186,6 +188,85 @@ pub fn record(cfg: &RecordConfig, stop: &AtomicBool) -> Result<Totals, String> {
     match ipc_error {
         Some(err) => Err(err),
         None => Ok(totals),
+    }
+}
+
+/// Asks the daemon for the gains in force whenever their version (in the trace or the
+/// status) differs from the last answer, and puts the answers into the batch. The gains
+/// service is request-response, so the tuner's own requests cannot be overheard; this
+/// records the values behind every version the loop ran with.
+#[derive(Default)]
+struct GainsWatch {
+    client: Option<GainsClient>,
+    pending: Option<(GainsPending, Instant)>,
+    last_try: Option<Instant>,
+    /// The newest version seen in the streams.
+    seen: Option<u64>,
+    /// The version of the last answer.
+    answered: Option<u64>,
+}
+
+type GainsClient = iceoryx2::port::client::Client<
+    ipc::Service,
+    ipc_types::GainsRequest,
+    (),
+    ipc_types::GainsReply,
+    (),
+>;
+type GainsPending = iceoryx2::pending_response::PendingResponse<
+    ipc::Service,
+    ipc_types::GainsRequest,
+    (),
+    ipc_types::GainsReply,
+    (),
+>;
+
+impl GainsWatch {
+    fn poll(&mut self, node: &Node<ipc::Service>, axis: &str, batch: &mut Batch) {
+        for (s, _) in batch.iter() {
+            match s {
+                Sample::Trace(t) => self.seen = Some(t.gains_version),
+                Sample::Status(st) => self.seen = Some(st.gains_version),
+                _ => {}
+            }
+        }
+        if let Some((pending, sent)) = &self.pending {
+            match pending.receive() {
+                Ok(Some(r)) => {
+                    let reply = *r.payload();
+                    self.answered = Some(reply.version);
+                    batch.push((Sample::Gains(Box::new(reply)), ipc_types::monotonic_ns()));
+                    self.pending = None;
+                }
+                // A daemon that went away does not answer: ask again later.
+                Ok(None) if sent.elapsed() < Duration::from_secs(1) => {}
+                _ => {
+                    self.pending = None;
+                    self.client = None;
+                }
+            }
+            return;
+        }
+        if self.seen.is_none() || self.seen == self.answered {
+            return;
+        }
+        if self.client.is_none() {
+            if self
+                .last_try
+                .is_some_and(|t| t.elapsed() < Duration::from_millis(100))
+            {
+                return;
+            }
+            self.last_try = Some(Instant::now());
+            // No gains service (no daemon yet, or one without it): try again later.
+            self.client = services::gains_client(node, axis, PROTOCOL_VERSION).ok();
+        }
+        if let Some(c) = &self.client {
+            match c.send_copy(ipc_types::GainsRequest::get()) {
+                Ok(p) => self.pending = Some((p, Instant::now())),
+                Err(_) => self.client = None,
+            }
+        }
     }
 }
 

@@ -109,6 +109,8 @@ impl Ports {
                 }
                 self.status.as_ref().map_or(Ok(()), |x| send(x, *v))
             }
+            // Not replayed (filtered out by the caller).
+            Sample::Gains(_) => Ok(()),
             Sample::Command(v) => {
                 if self.command.is_none() {
                     self.command = Some(services::command_writer(node, axis, p).map_err(e)?);
@@ -168,7 +170,12 @@ pub fn replay(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayReport, Str
                     header,
                     data,
                 } => {
-                    let Some(stream) = channel.stream.filter(|s| *s != Stream::Events) else {
+                    // Events are the recorder's own, gains replies were answers to it:
+                    // neither is a service to publish on.
+                    let Some(stream) = channel
+                        .stream
+                        .filter(|s| !matches!(s, Stream::Events | Stream::Gains))
+                    else {
                         bar.inc(1);
                         return Ok(());
                     };

@@ -94,8 +94,9 @@ impl Tracker {
             Sample::Encoder(e) => Some(e.cycle),
             Sample::Command(c) => Some(c.cycle),
             Sample::Setpoint(p) => Some(p.cycle),
-            // The status carries the loop's cycle at ~10 Hz: not a sequence.
-            Sample::Status(_) => None,
+            // The status carries the loop's cycle at ~10 Hz, the gains reply the cycle of
+            // the reply: not sequences.
+            Sample::Status(_) | Sample::Gains(_) => None,
         };
         if let Some(cycle) = cycle {
             let (gap, repeat) = self.seqs.entry(s.stream()).or_default().observe(cycle);
@@ -213,6 +214,9 @@ pub struct RecordingWriter {
     totals: Totals,
     json: Vec<u8>,
     events: Vec<Event>,
+    /// The newest gains reply, repeated at the start of every later file so each file says
+    /// which gains its trace ran with.
+    gains: Option<(Sample, u64)>,
 }
 
 fn mcap_err(path: &Path, e: mcap::McapError) -> String {
@@ -240,6 +244,7 @@ impl RecordingWriter {
             totals: Totals::default(),
             json: Vec::with_capacity(1024),
             events: Vec::new(),
+            gains: None,
         };
         w.open_part()?;
         Ok(w)
@@ -332,6 +337,9 @@ impl RecordingWriter {
         counts.messages += 1;
         self.json.clear();
         sample.write(&mut self.json);
+        if let Sample::Gains(_) = sample {
+            self.gains = Some((sample.clone(), recv_ns));
+        }
         let log_time = sample.timestamp_ns();
         write_message(p, stream, log_time, recv_ns, &self.json)?;
         for ev in self.events.drain(..) {
@@ -361,6 +369,12 @@ impl RecordingWriter {
             self.close_part()?;
             self.index += 1;
             self.open_part()?;
+            if let (Some((g, recv_ns)), Some(p)) = (&self.gains, self.part.as_mut()) {
+                self.json.clear();
+                g.write(&mut self.json);
+                p.counts.entry(Stream::Gains).or_default().messages += 1;
+                write_message(p, Stream::Gains, g.timestamp_ns(), *recv_ns, &self.json)?;
+            }
         }
         Ok(())
     }

@@ -319,7 +319,8 @@ fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid()
     let file = dir.join("cut.mcap");
     let mut rec = start_recorder(&axis, &dir, &file, &[]);
     let stack = start_stack(&axis, &dir, "", true);
-    command_ok(&axis, &["move", "--to", "0.2"]);
+    // The loop's state does not matter here, only that the streams flow.
+    tuner(&axis, &["move", "--to", "0.2"]);
     // A few complete chunks, then the crash.
     let t0 = Instant::now();
     while std::fs::metadata(&file).map_or(0, |m| m.len()) < 1 << 20 {
@@ -359,12 +360,15 @@ fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid()
     // The cut file cut again anywhere, and a damaged chunk: a partial summary or a clear
     // error, never a crash.
     let bytes = std::fs::read(&file).unwrap();
-    let mut damaged = bytes.clone();
-    let mid = damaged.len() / 2;
-    for b in &mut damaged[mid..mid + 64] {
-        *b ^= 0x5a;
+    let mut cases = Vec::new();
+    // Damage inside a chunk and in its header: the reader allocates what a record claims.
+    for at in [bytes.len() / 4, bytes.len() / 2, 3 * bytes.len() / 4] {
+        let mut damaged = bytes.clone();
+        for b in &mut damaged[at..at + 64] {
+            *b ^= 0x5a;
+        }
+        cases.push((format!("damaged at {at}"), damaged));
     }
-    let mut cases = vec![("damaged".to_string(), damaged)];
     for n in [9, 17, 100, 4096, bytes.len() / 3, bytes.len() - 1] {
         cases.push((format!("first {n} bytes"), bytes[..n].to_vec()));
     }
@@ -396,7 +400,9 @@ fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace(
     let rec = start_recorder(&axis, &dir, &file, &["--max-size", "1M"]);
     let stack = start_stack(&axis, &dir, RT, false);
     command_ok(&axis, &["move", "--to", "0.2"]);
-    std::thread::sleep(Duration::from_secs(4));
+    std::thread::sleep(Duration::from_secs(2));
+    command_ok(&axis, &["gains", "set", "--kappa", "50", "--eps", "0.025"]);
+    std::thread::sleep(Duration::from_secs(2));
     stack.stop(&axis);
     std::thread::sleep(Duration::from_millis(300));
     stop_recorder(rec);
@@ -428,6 +434,34 @@ fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace(
     }
     assert_eq!(total, live.len() as u64);
     assert_eq!(gaps, source_gaps(&live));
+    // The gains change: an event where the trace's version changed, and the values the
+    // daemon reported for both versions.
+    let infos: Vec<serde_json::Value> = parts.iter().map(|p| info_json(p)).collect();
+    let changes: Vec<&serde_json::Value> = infos
+        .iter()
+        .flat_map(|i| i["gains_changes"].as_array().unwrap())
+        .collect();
+    assert_eq!(changes.len(), 1, "{changes:?}");
+    assert_eq!(changes[0]["to_version"], 1);
+    // Every file after the change says which gains its trace ran with.
+    let last = &infos[infos.len() - 1]["gains"];
+    assert_eq!(last[0]["version"], 1, "{last}");
+    let gains: Vec<&serde_json::Value> = infos
+        .iter()
+        .flat_map(|i| i["gains"].as_array().unwrap())
+        .collect();
+    assert!(
+        gains
+            .iter()
+            .any(|g| g["version"] == 0 && g["kappa"] == 40.0),
+        "{gains:?}"
+    );
+    assert!(
+        gains
+            .iter()
+            .any(|g| g["version"] == 1 && g["kappa"] == 50.0 && g["eps"] == 0.025),
+        "{gains:?}"
+    );
 
     // Replayed part after part onto another axis, in lockstep: the same samples, bit for bit.
     let other = servo_tests::axis("rec-rot-replay");
