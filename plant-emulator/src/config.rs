@@ -22,6 +22,9 @@ pub struct FileConfig {
     /// How the emulator waits for a command.
     #[serde(default)]
     pub poll: PollSection,
+    /// Scheduling of the emulator's thread.
+    #[serde(default)]
+    pub realtime: RealtimeSection,
     /// Faults to inject (tests).
     #[serde(default)]
     pub fault: Vec<FaultSection>,
@@ -36,6 +39,9 @@ pub struct PlantSection {
     pub model: String,
     /// A model file to read instead of the shipped one (relative to the config file).
     pub model_file: Option<PathBuf>,
+    /// Sample rate, Hz: the seed-002 plant is discretised at it (10 kHz by default); the
+    /// seed-000 plant is sampled at its file's rate, which this must match if given.
+    pub rate_hz: Option<f64>,
 }
 
 /// A step signal.
@@ -103,6 +109,16 @@ impl Default for PollSection {
             sleep_us: 10,
         }
     }
+}
+
+/// Scheduling: an emulator stands in for hardware, so it may run at SCHED_FIFO too.
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// Core to pin to.
+    pub cpu: Option<usize>,
+    /// SCHED_FIFO priority 1-99 (none: SCHED_OTHER).
+    pub priority: Option<u8>,
 }
 
 /// One injected fault.
@@ -189,6 +205,14 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
             ));
         }
     };
+    if let Some(r) = file.plant.rate_hz {
+        if !(r.is_finite() && (100.0..=20_000.0).contains(&r)) {
+            return Err(bad(
+                "plant.rate_hz",
+                format!("must be between 100 and 20000 Hz, got {r}"),
+            ));
+        }
+    }
     let s = &file.stage;
     if !(s.noise_std_m.is_finite() && s.noise_std_m >= 0.0) {
         return Err(bad(
@@ -221,6 +245,14 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
             "watchdog.command_timeout_cycles",
             "must be at least 1".into(),
         ));
+    }
+    if let Some(p) = file.realtime.priority {
+        if !(1..=99).contains(&p) {
+            return Err(bad(
+                "realtime.priority",
+                format!("SCHED_FIFO priority must be 1-99, got {p}"),
+            ));
+        }
     }
     if file.poll.sleep_us == 0 || file.poll.sleep_us > 10_000 {
         return Err(bad(

@@ -11,6 +11,8 @@ use crate::config::{Config, FaultKind, FaultSection, StepSection};
 pub enum EmulatedStage {
     /// Seed 000: the 8th-order wafer stage.
     Wafer(Stage<LinearPlant<8>>),
+    /// Seed 002: the linear-motor stage K/(s(s + Tv)).
+    LinearMotor(Stage<LinearPlant<2>>),
 }
 
 impl EmulatedStage {
@@ -45,14 +47,29 @@ impl EmulatedStage {
                     .plant_fixed()
                     .map_err(|e| format!("plant.model_file: {e}"))?;
                 let period = model.period_s();
-                Ok((
-                    EmulatedStage::Wafer(Stage::new(LinearPlant::new(plant), period, stage_config)),
-                    period,
-                ))
+                if let Some(r) = config.file.plant.rate_hz {
+                    if (r * period - 1.0).abs() > 1e-9 {
+                        return Err(format!(
+                            "plant.rate_hz: the seed-000 plant is sampled at {} Hz by its model file, got {r}",
+                            1.0 / period
+                        ));
+                    }
+                }
+                let stage = Stage::new(LinearPlant::new(plant), period, stage_config);
+                Ok((EmulatedStage::Wafer(stage), period))
             }
-            other => Err(format!(
-                "plant.model: {other:?} is not available in this build"
-            )),
+            "seed002" => {
+                let model = match &config.model_json {
+                    Some(text) => control::models::Seed002::from_json(text)
+                        .map_err(|e| format!("plant.model_file: {e}"))?,
+                    None => control::models::seed002(),
+                };
+                let period = 1.0 / config.file.plant.rate_hz.unwrap_or(10_000.0);
+                let plant = model.plant(period).map_err(|e| format!("plant: {e}"))?;
+                let stage = Stage::new(plant, period, stage_config);
+                Ok((EmulatedStage::LinearMotor(stage), period))
+            }
+            other => Err(format!("plant.model: unknown model {other:?}")),
         }
     }
 }
@@ -61,12 +78,14 @@ impl Hardware for EmulatedStage {
     fn read_position_m(&mut self) -> f64 {
         match self {
             EmulatedStage::Wafer(s) => s.measure().measured_m,
+            EmulatedStage::LinearMotor(s) => s.measure().measured_m,
         }
     }
 
     fn apply_force_n(&mut self, force_n: f64) {
         match self {
             EmulatedStage::Wafer(s) => s.apply(force_n),
+            EmulatedStage::LinearMotor(s) => s.apply(force_n),
         }
     }
 }

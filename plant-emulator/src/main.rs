@@ -43,6 +43,10 @@ fn run(cli: &Cli) -> Result<(), String> {
         emulated::EmulatedStage::build(&config).map_err(|e| format!("{shown}: {e}"))?;
     let axis = &config.file.axis;
     let stop = ipc_types::signals::install();
+    // 1 ns timer slack: the default 50 µs would be added to every poll sleep.
+    // SAFETY: prctl with an integer argument.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
+    realtime(&config.file.realtime);
 
     ipc_types::services::cleanup_and_count_alive("");
     let node =
@@ -69,14 +73,33 @@ fn run(cli: &Cli) -> Result<(), String> {
         period_s * 1e6,
         timing.command_timeout_cycles
     );
+    // A daemon that stopped commanding is gone: close the reader so that its blackboard can
+    // go away and a new daemon can create a fresh one (the plant contract).
+    let mut last_cycle = u64::MAX;
+    let mut last_change = std::time::Instant::now();
+    let give_up = std::time::Duration::from_nanos(timing.period_ns * timing.command_timeout_cycles);
     let newest_command = || {
+        if let Some(r) = &reader {
+            let c = r.read().cycle;
+            if c != last_cycle {
+                last_cycle = c;
+                last_change = std::time::Instant::now();
+            } else if last_change.elapsed() > give_up {
+                reader = None;
+                last_try = std::time::Instant::now();
+            }
+        }
         if reader.is_none()
             && failure.is_none()
             && last_try.elapsed() >= std::time::Duration::from_millis(10)
         {
             last_try = std::time::Instant::now();
+            ipc_types::services::cleanup_and_count_alive("");
             match ipc_types::services::command_reader(&node, axis, protocol) {
-                Ok(r) => reader = r,
+                Ok(r) => {
+                    reader = r;
+                    last_change = std::time::Instant::now();
+                }
                 Err(e) => {
                     failure = Some(e.to_string());
                     stop.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -109,5 +132,35 @@ fn run(cli: &Cli) -> Result<(), String> {
     match failure {
         Some(e) => Err(e),
         None => Ok(()),
+    }
+}
+
+/// Pins the emulator and raises it to SCHED_FIFO as configured; a refusal is one warning.
+fn realtime(rt: &config::RealtimeSection) {
+    if let Some(cpu) = rt.cpu {
+        // SAFETY: a zeroed cpu_set_t with one bit set, passed by pointer with its size.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if rc != 0 {
+            warn!(
+                "pinning to core {cpu} refused: {}",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    if let Some(p) = rt.priority {
+        let param = libc::sched_param {
+            sched_priority: i32::from(p),
+        };
+        // SAFETY: plain syscall on this thread with a valid parameter.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+            warn!(
+                "SCHED_FIFO {p} refused: {}; running without it",
+                std::io::Error::last_os_error()
+            );
+        }
     }
 }

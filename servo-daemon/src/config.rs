@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use control::any_law::{AnyLaw, IsmcSpec};
+use control::any_law::{AnyLaw, LawSpec};
 use control::models::StageModelFile;
 use control::profile::MoveLimits;
 use serde::Deserialize;
@@ -19,8 +19,10 @@ pub struct FileConfig {
     /// Loop rate, Hz (5 kHz by default, at most 20 kHz).
     #[serde(default = "default_rate")]
     pub rate_hz: f64,
-    /// The control law and its parameters.
-    pub law: LawSection,
+    /// The control law and its parameters: any law of `control`, tagged by `law`
+    /// (`ismc` with its `mode` pd/pid/smc, `pfvsta`, `ifvsta`, `fcgsta`, `lvgsta`, `cgsta`,
+    /// `vgpid`).
+    pub law: LawSpec,
     /// The model files.
     #[serde(default)]
     pub model: ModelSection,
@@ -46,14 +48,6 @@ pub struct FileConfig {
 
 fn default_rate() -> f64 {
     5000.0
-}
-
-/// A law of `control`, chosen by `kind`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(tag = "kind", rename_all = "lowercase")]
-pub enum LawSection {
-    /// Integral sliding mode control (seed 000) in its PD, PID or SMC mode.
-    Ismc(IsmcSpec),
 }
 
 /// Model files.
@@ -259,8 +253,9 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
     let shown = path.display().to_string();
     let text = std::fs::read_to_string(path)
         .map_err(|e| ConfigError(format!("{shown}: cannot read: {e}")))?;
-    let file: FileConfig =
-        toml::from_str(&text).map_err(|e| ConfigError(toml_error(&shown, &text, &e)))?;
+    let file: FileConfig = toml::from_str(&text).map_err(|e| {
+        ConfigError(law_error(&shown, &text).unwrap_or_else(|| toml_error(&shown, &text, &e)))
+    })?;
     let bad = |key: &str, why: String| ConfigError(format!("{shown}: {key}: {why}"));
     ipc_types::validate_axis(&file.axis).map_err(|e| bad("axis", e))?;
     if !(file.rate_hz.is_finite() && (100.0..=20_000.0).contains(&file.rate_hz)) {
@@ -279,7 +274,7 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
         None => control::models::seed000(),
     };
     let (law, law_name, period_s) = match &file.law {
-        LawSection::Ismc(spec) => {
+        LawSpec::Ismc(spec) => {
             let model_rate = 1.0 / model.period_s();
             if ((file.rate_hz - model_rate) / model_rate).abs() > 1e-9 {
                 return Err(bad(
@@ -309,13 +304,23 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
                     ),
                 ));
             }
-            let law = spec.build(&model).map_err(|e| bad("law", e.to_string()))?;
+            let law = file
+                .law
+                .build(model.period_s(), Some(&model))
+                .map_err(|e| bad("law", e.to_string()))?;
             let mode = match spec.mode {
                 control::ismc::IsmcMode::Pd => "pd",
                 control::ismc::IsmcMode::Pid => "pid",
                 control::ismc::IsmcMode::Smc => "smc",
             };
-            (AnyLaw::Ismc(law), format!("ismc-{mode}"), model.period_s())
+            (law, format!("ismc-{mode}"), model.period_s())
+        }
+        other => {
+            let period_s = 1.0 / file.rate_hz;
+            let law = other
+                .build(period_s, None)
+                .map_err(|e| bad("law", e.to_string()))?;
+            (law, other.name().to_lowercase(), period_s)
         }
     };
     let env = &file.gain_envelope;
@@ -420,4 +425,39 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
 /// One line from a TOML error: file, line, the line's text and the reason.
 fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> String {
     ipc_types::located_error(file, text, e.span().map(|s| s.start), e.message())
+}
+
+/// The law table is an internally tagged enum, and serde loses the key of an error inside
+/// it; parse the table again as the one law it names to say which key is wrong.
+fn law_error(file: &str, text: &str) -> Option<String> {
+    use control::any_law::{CgstaSpec, FcgstaSpec, IsmcSpec, LvgstaSpec, PfvstaSpec};
+    let table: toml::Table = toml::from_str(text).ok()?;
+    let mut law = table.get("law")?.as_table()?.clone();
+    let tag = law.remove("law")?.as_str()?.to_string();
+    let sub = toml::to_string(&law).ok()?;
+    let err = match tag.as_str() {
+        "ismc" => toml::from_str::<IsmcSpec>(&sub).err(),
+        "cgsta" => toml::from_str::<CgstaSpec>(&sub).err(),
+        "lvgsta" => toml::from_str::<LvgstaSpec>(&sub).err(),
+        "fcgsta" => toml::from_str::<FcgstaSpec>(&sub).err(),
+        "pfvsta" | "ifvsta" => toml::from_str::<PfvstaSpec>(&sub).err(),
+        "vgpid" => toml::from_str::<control::sta::VgpidParams>(&sub).err(),
+        _ => None,
+    }?;
+    let key = err
+        .span()
+        .and_then(|s| {
+            sub.lines()
+                .nth(sub[..s.start.min(sub.len())].matches('\n').count())
+                .map(str::to_string)
+        })
+        .map(|l| l.split('=').next().unwrap_or("").trim().to_string())
+        .filter(|k| !k.is_empty());
+    Some(match key {
+        Some(k) => format!(
+            "{file}: law.{k}: {}",
+            err.message().replace('\n', " ").trim()
+        ),
+        None => format!("{file}: law: {}", err.message().replace('\n', " ").trim()),
+    })
 }

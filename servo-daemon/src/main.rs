@@ -151,7 +151,6 @@ fn run(cli: &Cli) -> Result<(), String> {
                 .store(rt::gettid(), Ordering::Relaxed);
             let _ = tx.send(Ok(report));
             let mut servo = servo_loop::Servo::new(params, law);
-            alloc::set_loop_thread(true);
             servo_loop::run(&ports, clock, &mut servo, &loop_shared);
             alloc::set_loop_thread(false);
         })

@@ -450,6 +450,9 @@ fn newest<T: std::fmt::Debug + Copy + ZeroCopySend>(
     last
 }
 
+/// Cycles of start-up before the allocation counter is armed.
+pub const WARM_UP_CYCLES: u64 = 1000;
+
 /// Runs the loop until `shared.stop` is set, then outputs the safe command.
 pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) {
     let tele = &shared.tele;
@@ -537,6 +540,11 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
         }
         // 5. Statistics.
         cycles += 1;
+        if cycles == WARM_UP_CYCLES {
+            // Start-up is over (ports connected to the plant, caches warm): from here on
+            // every allocation of this thread is counted and reported.
+            crate::alloc::set_loop_thread(true);
+        }
         let done = rt::now_ns();
         if let Some(l) = latency_ns {
             tele.latency.record(l);

@@ -1,0 +1,309 @@
+//! States, faults and watchdogs, with the real processes: a dead or misbehaving plant faults
+//! the daemon, a dead daemon sends the plant to zero force, and both recover.
+
+use std::time::Duration;
+
+use ipc_types::{ServoState, command_flags, encoder_flags, trace_flags};
+use servo_tests::*;
+
+const SECS: fn(u64) -> Duration = Duration::from_secs;
+
+fn start_pair(
+    axis: &str,
+    max_bad: u32,
+    plant_timeout: u64,
+    faults: &str,
+) -> (std::path::PathBuf, Proc, Proc) {
+    let dir = scratch(axis);
+    let dcfg = write(&dir, "servo.toml", &ismc_daemon_config(axis, RT, max_bad));
+    let pcfg = write(
+        &dir,
+        "plant.toml",
+        &wafer_plant_config(axis, plant_timeout, faults),
+    );
+    let plant = Proc::start(
+        "plant-emulator",
+        &["--config", pcfg.to_str().unwrap()],
+        dir.join("plant.log"),
+    );
+    let daemon = Proc::start(
+        "servo-daemon",
+        &["--config", dcfg.to_str().unwrap()],
+        dir.join("servo.log"),
+    );
+    (dir, plant, daemon)
+}
+
+#[test]
+fn kill_emulator_faults_daemon_within_watchdog_and_reset_recovers() {
+    let axis = axis("kill-plant");
+    let max_bad = 100;
+    let rec = record_trace(&axis);
+    let (dir, mut plant, _daemon) = start_pair(&axis, max_bad, 250, "");
+    command_ok(&axis, &["enable"]);
+    command_ok(&axis, &["move", "--to", "0.05", "--profile", "slow"]);
+    std::thread::sleep(Duration::from_millis(300));
+    plant.kill9();
+    let st = wait_status(&axis, SECS(10), "the daemon to fault", |s| {
+        s["state"] == "faulted"
+    });
+    assert_eq!(st["last_fault"], "missing encoder samples", "{st}");
+    assert!(
+        st["fault_detail"]
+            .as_str()
+            .unwrap()
+            .contains("missing encoder samples at cycle"),
+        "{st}"
+    );
+    let cmd = current_command(&axis).expect("command channel");
+    assert_eq!(
+        (cmd.force_n, cmd.flags),
+        (0.0, command_flags::SAFE),
+        "the safe command is output"
+    );
+
+    // The fault came after exactly max_bad_cycles + 1 cycles without a sample.
+    let trace = rec.finish();
+    let first_fault = trace
+        .iter()
+        .position(|t| t.state == ServoState::Faulted as u32)
+        .expect("a faulted trace sample");
+    let bad_run = trace[..=first_fault]
+        .iter()
+        .rev()
+        .take_while(|t| t.flags & trace_flags::BAD_SAMPLE != 0)
+        .count();
+    assert_eq!(
+        bad_run,
+        max_bad as usize + 1,
+        "cycles without a sample before the fault"
+    );
+
+    // A restarted emulator and a reset bring it back.
+    let pcfg = dir.join("plant.toml");
+    let _plant2 = Proc::start(
+        "plant-emulator",
+        &["--config", pcfg.to_str().unwrap()],
+        dir.join("plant2.log"),
+    );
+    assert!(command_ok(&axis, &["reset"]).contains("fault reset"));
+    command_ok(&axis, &["enable"]);
+    let st = wait_status(&axis, SECS(5), "enabled again", |s| s["state"] == "enabled");
+    assert_eq!(st["fault_active"], false);
+}
+
+#[test]
+fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
+    let axis = axis("kill-daemon");
+    let timeout_cycles = 100;
+    let rec = record_encoder(&axis);
+    let (dir, plant, mut daemon) = start_pair(&axis, 100, timeout_cycles, "");
+    command_ok(&axis, &["enable"]);
+    command_ok(&axis, &["move", "--to", "0.05", "--profile", "slow"]);
+    std::thread::sleep(Duration::from_millis(300));
+    daemon.kill9();
+    std::thread::sleep(Duration::from_millis(300));
+    let samples = rec.finish();
+    let first_free = samples
+        .iter()
+        .position(|s| s.flags & encoder_flags::NO_COMMAND != 0 && s.cycle > 1000)
+        .expect("zero-force samples after the kill");
+    let (last, first) = (samples[first_free - 1], samples[first_free]);
+    assert_eq!(
+        first.cycle,
+        last.cycle + 1,
+        "one period without a command, then zero force"
+    );
+    assert!(
+        samples[first_free..]
+            .iter()
+            .all(|s| s.applied_force_n == 0.0 && s.flags & encoder_flags::NO_COMMAND != 0)
+    );
+    let waited_ns = first.timestamp_ns - last.timestamp_ns;
+    let timeout_ns = timeout_cycles * 200_000;
+    assert!(
+        waited_ns >= timeout_ns,
+        "zero force after {waited_ns} ns, before the {timeout_ns} ns timeout"
+    );
+    assert!(
+        waited_ns < timeout_ns + 100_000_000,
+        "zero force only after {waited_ns} ns"
+    );
+    assert!(plant.log_text().contains("zero force"));
+
+    // A new daemon on the same axis starts cleanly and takes over.
+    let dcfg = dir.join("servo.toml");
+    let daemon2 = Proc::start(
+        "servo-daemon",
+        &["--config", dcfg.to_str().unwrap()],
+        dir.join("servo2.log"),
+    );
+    command_ok(&axis, &["enable"]);
+    wait_status(&axis, SECS(5), "the new daemon enabled", |s| {
+        s["state"] == "enabled"
+    });
+    assert!(
+        !daemon2.log_text().contains("ERROR"),
+        "{}",
+        daemon2.log_text()
+    );
+}
+
+#[test]
+fn second_daemon_for_an_axis_refuses_to_start() {
+    let axis = axis("second");
+    let (dir, _plant, _daemon) = start_pair(&axis, 100, 250, "");
+    status(&axis, SECS(10));
+    let out = run(
+        "servo-daemon",
+        &["--config", dir.join("servo.toml").to_str().unwrap()],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("already has a running servo-daemon"), "{err}");
+    // The first one is unaffected.
+    assert_eq!(status(&axis, SECS(5))["state"], "disabled");
+}
+
+fn injected_fault_faults_daemon(name: &str, kind: &str, cause: &str) {
+    let axis = axis(name);
+    // The fault starts 2 s after the emulator and lasts longer than the watchdog allows.
+    let fault = format!("[[fault]]\nkind = \"{kind}\"\nfrom_cycle = 10000\ncycles = 500\n");
+    let (_dir, _plant, _daemon) = start_pair(&axis, 100, 250, &fault);
+    command_ok(&axis, &["enable"]);
+    let st = wait_status(&axis, SECS(15), "the daemon to fault", |s| {
+        s["state"] == "faulted"
+    });
+    assert_eq!(st["last_fault"], cause, "{st}");
+    let at = st["fault_cycle"].as_u64().unwrap();
+    assert!(
+        (10_000..10_000 + 200).contains(&at),
+        "faulted at cycle {at}"
+    );
+    assert_eq!(current_command(&axis).unwrap().force_n, 0.0);
+}
+
+#[test]
+fn nan_sample_faults_daemon() {
+    injected_fault_faults_daemon("nan", "nan", "non-finite encoder samples");
+}
+
+#[test]
+fn out_of_sequence_sample_faults_daemon() {
+    injected_fault_faults_daemon("oos", "sequence", "out-of-sequence encoder samples");
+}
+
+#[test]
+fn protocol_version_mismatch_is_refused() {
+    let axis = axis("proto");
+    let (dir, _plant, _daemon) = start_pair(&axis, 100, 250, "");
+    status(&axis, SECS(10));
+    let out = run(
+        "plant-emulator",
+        &[
+            "--config",
+            dir.join("plant.toml").to_str().unwrap(),
+            "--protocol-version",
+            "99",
+        ],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("protocol version mismatch"), "{err}");
+    assert!(
+        err.contains("it speaks version 1, this process speaks 99"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
+
+/// Each case: (file name, config text, the key the message must name).
+fn check_config_errors(bin_name: &str, cases: &[(&str, String, &str)]) {
+    let dir = scratch(&axis(&format!("cfg-{bin_name}")));
+    for (name, text, key) in cases {
+        let p = write(&dir, name, text);
+        let out = run(bin_name, &["--config", p.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(!out.status.success(), "{bin_name} accepted {name}");
+        let lines: Vec<&str> = err.trim().lines().collect();
+        assert_eq!(lines.len(), 1, "{bin_name} {name}: not one line:\n{err}");
+        assert!(
+            lines[0].contains(p.to_str().unwrap()),
+            "{name}: no file in {err}"
+        );
+        assert!(lines[0].contains(key), "{name}: key {key} not in {err}");
+    }
+}
+
+#[test]
+fn invalid_config_keys_each_give_one_clear_line_and_a_nonzero_exit() {
+    let a = "cfg";
+    let good = ismc_daemon_config(a, "", 10);
+    check_config_errors(
+        "servo-daemon",
+        &[
+            ("unknown.toml", format!("colour = 1\n{good}"), "colour"),
+            (
+                "type.toml",
+                good.replace("kappa = 40.0", "kappa = \"strong\""),
+                "kappa",
+            ),
+            (
+                "rate.toml",
+                good.replace("rate_hz = 5000.0", "rate_hz = 50000.0"),
+                "rate_hz",
+            ),
+            (
+                "prio.toml",
+                good.replace("lock_memory = false", "lock_memory = false\npriority = 0"),
+                "realtime.priority",
+            ),
+            (
+                "limit.toml",
+                good.replace("error_m = 0.5", "error_m = -1.0"),
+                "limits.error_m",
+            ),
+            (
+                "profile.toml",
+                good.replace("[profiles.default]", "[profiles.other]"),
+                "profiles.default",
+            ),
+            (
+                "axis.toml",
+                good.replace("axis = \"cfg\"", "axis = \"a/b\""),
+                "axis",
+            ),
+            (
+                "law.toml",
+                good.replace("law = \"ismc\"", "law = \"magic\""),
+                "magic",
+            ),
+        ],
+    );
+    let plant = wafer_plant_config(a, 100, "");
+    check_config_errors(
+        "plant-emulator",
+        &[
+            (
+                "unknown.toml",
+                plant.replace("noise_seed = 5000", "noise_seed = 5000\nnoise_colour = 1"),
+                "noise_colour",
+            ),
+            (
+                "model.toml",
+                plant.replace("model = \"seed000\"", "model = \"seed999\""),
+                "plant.model",
+            ),
+            (
+                "timeout.toml",
+                plant.replace("command_timeout_cycles = 100", "command_timeout_cycles = 0"),
+                "watchdog.command_timeout_cycles",
+            ),
+            (
+                "fault.toml",
+                format!("{plant}[[fault]]\nkind = \"melt\"\nfrom_cycle = 1\n"),
+                "melt",
+            ),
+        ],
+    );
+}

@@ -1,0 +1,193 @@
+//! Realtime clock: 5 s runs at 5 kHz (ISMC) and 10 kHz (PFVSTA) complete and report their
+//! latency statistics and overruns (reported, not asserted: this VM stalls for milliseconds
+//! now and then); the loop allocates nothing and makes no syscall but its clock.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use servo_tests::*;
+
+fn report(name: &str, s: &serde_json::Value) {
+    let l = &s["latency"];
+    let c = &s["compute"];
+    eprintln!(
+        "{name}: {} cycles, wake-up p50 {} p99 {} p99.9 {} max {} µs, compute p99 {} µs, overruns {}, missed {}, rt {}",
+        s["cycles"],
+        l["p50_us"],
+        l["p99_us"],
+        l["p999_us"],
+        l["max_us"],
+        c["p99_us"],
+        s["overruns"],
+        s["missed_samples"],
+        s["realtime_ok"]
+    );
+}
+
+fn five_second_run(
+    axis: &str,
+    daemon_cfg: String,
+    plant_cfg: String,
+    rate_hz: f64,
+    target_m: f64,
+) -> serde_json::Value {
+    let dir = scratch(axis);
+    let dcfg = write(&dir, "servo.toml", &daemon_cfg);
+    let pcfg = write(&dir, "plant.toml", &plant_cfg);
+    let _plant = Proc::start(
+        "plant-emulator",
+        &["--config", pcfg.to_str().unwrap()],
+        dir.join("plant.log"),
+    );
+    let mut daemon = Proc::start(
+        "servo-daemon",
+        &["--config", dcfg.to_str().unwrap()],
+        dir.join("servo.log"),
+    );
+    let t0 = Instant::now();
+    command_ok(axis, &["enable"]);
+    command_ok(axis, &["move", "--to", &target_m.to_string()]);
+    std::thread::sleep(Duration::from_millis(2500).saturating_sub(t0.elapsed()));
+    command_ok(axis, &["move", "--to", "0"]);
+    std::thread::sleep(Duration::from_secs(5).saturating_sub(t0.elapsed()));
+    let st = status(axis, Duration::from_secs(5));
+    command_ok(axis, &["shutdown"]);
+    assert_eq!(
+        daemon.wait(Duration::from_secs(10)),
+        Some(0),
+        "{}",
+        daemon.log_text()
+    );
+    assert_eq!(st["state"], "enabled", "{st}");
+    assert_eq!(st["rate_hz"], rate_hz);
+    let cycles = st["cycles"].as_u64().unwrap();
+    assert!(
+        cycles as f64 > 0.8 * 4.5 * rate_hz,
+        "only {cycles} cycles in 5 s"
+    );
+    let l = &st["latency"];
+    assert!(
+        l["count"].as_u64().unwrap() > 1000 && l["p99_us"].as_f64().unwrap() > 0.0,
+        "{st}"
+    );
+    for key in ["overruns", "missed_samples", "late_samples"] {
+        assert!(st[key].is_u64(), "{key} is reported");
+    }
+    assert_eq!(
+        st["loop_allocations"], 0,
+        "the loop allocated over {cycles} cycles"
+    );
+    st
+}
+
+#[test]
+fn realtime_5khz_ismc_run_completes_and_reports_latency() {
+    let axis = axis("rt-ismc");
+    let st = five_second_run(
+        &axis,
+        ismc_daemon_config(&axis, RT, 50),
+        wafer_plant_config(&axis, 100, ""),
+        5000.0,
+        0.2,
+    );
+    report("ISMC 5 kHz", &st);
+    assert!(
+        st["error_m"].as_f64().unwrap().abs() < 1e-4,
+        "settled back at 0: {st}"
+    );
+}
+
+#[test]
+fn realtime_10khz_pfvsta_run_completes_and_reports_latency() {
+    let axis = axis("rt-pfvsta");
+    let st = five_second_run(
+        &axis,
+        pfvsta_daemon_config(&axis, RT, 100),
+        linear_plant_config(&axis, 200),
+        10_000.0,
+        0.05,
+    );
+    report("PFVSTA 10 kHz", &st);
+    assert!(
+        st["error_m"].as_f64().unwrap().abs() < 1e-4,
+        "settled back at 0: {st}"
+    );
+}
+
+/// The loop thread's id, from /proc (the thread is named `servo-loop`).
+fn loop_tid(pid: u32) -> u32 {
+    for e in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .expect("/proc")
+        .flatten()
+    {
+        let comm = std::fs::read_to_string(e.path().join("comm")).unwrap_or_default();
+        if comm.trim() == "servo-loop" {
+            return e.file_name().to_string_lossy().parse().unwrap();
+        }
+    }
+    panic!("no servo-loop thread in {pid}");
+}
+
+#[test]
+fn loop_thread_makes_only_clock_and_ipc_syscalls() {
+    let strace = std::process::Command::new("strace").arg("-V").output();
+    assert!(
+        strace.is_ok(),
+        "strace is needed (apt-get install -y strace; .ci/run installs it)"
+    );
+    let axis = axis("syscalls");
+    let dir = scratch(&axis);
+    let dcfg = write(&dir, "servo.toml", &ismc_daemon_config(&axis, "", 50));
+    let pcfg = write(&dir, "plant.toml", &wafer_plant_config(&axis, 100, ""));
+    let _plant = Proc::start(
+        "plant-emulator",
+        &["--config", pcfg.to_str().unwrap()],
+        dir.join("plant.log"),
+    );
+    let daemon = Proc::start(
+        "servo-daemon",
+        &["--config", dcfg.to_str().unwrap()],
+        dir.join("servo.log"),
+    );
+    command_ok(&axis, &["enable"]);
+    command_ok(&axis, &["move", "--to", "0.2"]);
+    let tid = loop_tid(daemon.pid());
+    let out = dir.join("strace.txt");
+    // Attach to the loop thread alone for one second of a move, then detach (SIGINT).
+    let st = std::process::Command::new("timeout")
+        .args([
+            "-s",
+            "INT",
+            "1",
+            "strace",
+            "-qq",
+            "-p",
+            &tid.to_string(),
+            "-o",
+            out.to_str().unwrap(),
+        ])
+        .status()
+        .expect("strace");
+    assert!(st.code().is_some());
+    let text = std::fs::read_to_string(&out).expect("strace output");
+    let mut calls: BTreeMap<String, u64> = BTreeMap::new();
+    for line in text.lines() {
+        if let Some(name) = line.split('(').next() {
+            if !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+                *calls.entry(name.to_string()).or_default() += 1;
+            }
+        }
+    }
+    eprintln!("loop thread syscalls over 1 s: {calls:?}");
+    // The clock (and the kernel's restart of the sleep strace interrupted on attach).
+    let allowed = ["clock_nanosleep", "restart_syscall"];
+    assert!(
+        calls.keys().all(|c| allowed.contains(&c.as_str())),
+        "unexpected syscalls in the loop: {calls:?}"
+    );
+    assert!(
+        calls.get("clock_nanosleep").copied().unwrap_or(0) > 1000,
+        "the loop ticked: {calls:?}"
+    );
+    assert_eq!(status(&axis, Duration::from_secs(5))["state"], "enabled");
+}
