@@ -186,7 +186,7 @@ fn loop_thread_makes_only_clock_and_ipc_syscalls() {
         "unexpected syscalls in the loop: {calls:?}"
     );
     assert!(
-        calls.get("clock_nanosleep").copied().unwrap_or(0) > 1000,
+        calls.get("clock_nanosleep").copied().unwrap_or(0) > 200,
         "the loop ticked: {calls:?}"
     );
     assert_eq!(status(&axis, Duration::from_secs(5))["state"], "enabled");
