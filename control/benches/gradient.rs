@@ -60,12 +60,22 @@ fn main() {
     let model = seed000();
     let sm = SensitivityModel::new(&model, Derivative::Bdf2).unwrap();
     let gains = IsmcGains::new(100.0, 0.005).unwrap();
-    let spec = IsmcSpec { mode: IsmcMode::Smc, kappa: 100.0, eps: 0.005, ff_delay: 3, derivative: Derivative::Bdf2 };
+    let spec = IsmcSpec {
+        mode: IsmcMode::Smc,
+        kappa: 100.0,
+        eps: 0.005,
+        ff_delay: 3,
+        derivative: Derivative::Bdf2,
+    };
     let run = WaferExchange::default().run(&model, &mut spec.build(&model).unwrap());
     // σ of the experiment, repeated to any length (the cost does not depend on its values).
-    let sigma = |n: usize| -> Vec<f64> { run.trace.sliding.iter().copied().cycle().take(n).collect() };
+    let sigma =
+        |n: usize| -> Vec<f64> { run.trace.sliding.iter().copied().cycle().take(n).collect() };
 
-    println!("{:<10} {:>16} {:>12} {:>16} {:>12} {:>10}", "n", "lifted [ms]", "peak [MiB]", "forward [ms]", "peak [MiB]", "ratio");
+    println!(
+        "{:<10} {:>16} {:>12} {:>16} {:>12} {:>10}",
+        "n", "lifted [ms]", "peak [MiB]", "forward [ms]", "peak [MiB]", "ratio"
+    );
     let mib = |b: usize| b as f64 / (1024.0 * 1024.0);
     for (n, reps) in [(750, 9), (5000, 3)] {
         let s = sigma(n);
@@ -75,7 +85,15 @@ fn main() {
         let (tf, mf) = measure(reps * 5, || {
             std::hint::black_box(gradients_forward(&sm, &s, gains, IsmcMode::Smc, 0..n));
         });
-        println!("{:<10} {:>16.3} {:>12.2} {:>16.4} {:>12.3} {:>10.0}", n, tl * 1e3, mib(ml), tf * 1e3, mib(mf), tl / tf);
+        println!(
+            "{:<10} {:>16.3} {:>12.2} {:>16.4} {:>12.3} {:>10.0}",
+            n,
+            tl * 1e3,
+            mib(ml),
+            tf * 1e3,
+            mib(mf),
+            tl / tf
+        );
     }
     let n = 1_000_000;
     let s = sigma(n);
@@ -83,6 +101,17 @@ fn main() {
     let (tf, mf) = measure(3, || {
         std::hint::black_box(gradients_forward(&sm, &s, gains, IsmcMode::Smc, 0..n));
     });
-    println!("{:<10} {:>16} {:>12} {:>16.1} {:>12.2} {:>10}", n, "(O(n²): 8 TB)", "-", tf * 1e3, mib(mf), "-");
-    println!("forward form: {:.1} ns per sample at n = 10⁶", tf / n as f64 * 1e9);
+    println!(
+        "{:<10} {:>16} {:>12} {:>16.1} {:>12.2} {:>10}",
+        n,
+        "(O(n²): 8 TB)",
+        "-",
+        tf * 1e3,
+        mib(mf),
+        "-"
+    );
+    println!(
+        "forward form: {:.1} ns per sample at n = 10⁶",
+        tf / n as f64 * 1e9
+    );
 }

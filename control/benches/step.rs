@@ -25,7 +25,13 @@ fn bench(c: &mut Criterion) {
     });
 
     for mode in [IsmcMode::Smc, IsmcMode::Pid] {
-        let spec = IsmcSpec { mode, kappa: 100.0, eps: 0.005, ff_delay: 3, derivative: Derivative::Bdf2 };
+        let spec = IsmcSpec {
+            mode,
+            kappa: 100.0,
+            eps: 0.005,
+            ff_delay: 3,
+            derivative: Derivative::Bdf2,
+        };
         let mut law = spec.build(&model).unwrap();
         let mut y = 0.0;
         group.bench_function(format!("ISMC step ({mode:?})"), |b| {
@@ -43,14 +49,18 @@ fn report(_: &mut Criterion) {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/criterion/step");
     let read = |name: &str| -> Option<f64> {
         let path = dir.join(name).join("new/estimates.json");
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
         v["median"]["point_estimate"].as_f64()
     };
     let Some(base) = read("bare 8th-order state-space update") else {
         return;
     };
     println!("\n{:<40} {:>10} {:>8}", "step", "ns", "ratio");
-    println!("{:<40} {:>10.2} {:>8.2}", "bare 8th-order state-space update", base, 1.0);
+    println!(
+        "{:<40} {:>10.2} {:>8.2}",
+        "bare 8th-order state-space update", base, 1.0
+    );
     for name in ["ISMC step (Smc)", "ISMC step (Pid)"] {
         if let Some(ns) = read(name) {
             println!("{:<40} {:>10.2} {:>8.2}", name, ns, ns / base);

@@ -42,7 +42,9 @@ fn default_derivative() -> Derivative {
 impl IsmcSpec {
     /// The law on the feedback controller, mass and sample time of `model`.
     pub fn build(&self, model: &StageModelFile) -> Result<Ismc, GainsError> {
-        let cfb = model.controller_fixed().map_err(|e| GainsError(e.to_string()))?;
+        let cfb = model
+            .controller_fixed()
+            .map_err(|e| GainsError(e.to_string()))?;
         let params = IsmcParams {
             cfb,
             mass_kg: model.mass_kg(),

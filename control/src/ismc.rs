@@ -72,7 +72,9 @@ impl IsmcGains {
     /// Checks κ finite and ≥ 0, ε finite and > 0.
     pub fn new(kappa: f64, eps: f64) -> Result<Self, GainsError> {
         if !(kappa.is_finite() && kappa >= 0.0) {
-            return Err(GainsError(format!("kappa must be finite and >= 0, got {kappa}")));
+            return Err(GainsError(format!(
+                "kappa must be finite and >= 0, got {kappa}"
+            )));
         }
         if !(eps.is_finite() && eps > 0.0) {
             return Err(GainsError(format!("eps must be finite and > 0, got {eps}")));
@@ -125,7 +127,11 @@ impl Ismc {
                 params.ff_delay
             )));
         }
-        Ok(Self { params, gains, state: State::default() })
+        Ok(Self {
+            params,
+            gains,
+            state: State::default(),
+        })
     }
 
     /// The gains in use.

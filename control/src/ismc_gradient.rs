@@ -90,7 +90,12 @@ struct Direction {
 
 impl Direction {
     fn new() -> Self {
-        Self { xp: SVector::zeros(), xc: SVector::zeros(), integral: 0.0, e_prev: [0.0; 2] }
+        Self {
+            xp: SVector::zeros(),
+            xc: SVector::zeros(),
+            integral: 0.0,
+            e_prev: [0.0; 2],
+        }
     }
 
     /// One sample: returns the error sensitivity and σ's sensitivity, then applies w(σ_s).
@@ -161,7 +166,10 @@ pub fn gradients_lifted(
     let (ge, gs) = (toeplitz(&h_e), toeplitz(&h_s));
 
     let g = gains.kappa / gains.eps;
-    let terms: Vec<(f64, f64, f64)> = sigma[..n].iter().map(|&s| switching_terms(s, gains, mode)).collect();
+    let terms: Vec<(f64, f64, f64)> = sigma[..n]
+        .iter()
+        .map(|&s| switching_terms(s, gains, mode))
+        .collect();
     let phi1 = DVector::from_iterator(n, terms.iter().map(|t| t.0));
     // I − g Φ1 G_σ is lower triangular with a unit diagonal (G_σ is strictly causal).
     let mut lhs = gs;
@@ -170,7 +178,9 @@ pub fn gradients_lifted(
     }
     lhs += DMatrix::identity(n, n);
     let solve = |b: DVector<f64>| -> Result<Vec<f64>, LtiError> {
-        let w = lhs.solve_lower_triangular(&b).ok_or_else(|| LtiError("singular lifted system".into()))?;
+        let w = lhs
+            .solve_lower_triangular(&b)
+            .ok_or_else(|| LtiError("singular lifted system".into()))?;
         let de = &ge * w;
         Ok(de.as_slice()[window.start.min(n)..n].to_vec())
     };

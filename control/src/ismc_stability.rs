@@ -59,7 +59,9 @@ pub fn boundary_layer_loop(
     g: f64,
 ) -> Result<DiscreteSs, LtiError> {
     let controller = cfb.parallel(&sigma_map(cfb, mass_kg, form)?.scaled(g))?;
-    plant.series(&controller)?.feedback(&DiscreteSs::gain(1.0, plant.period_s))
+    plant
+        .series(&controller)?
+        .feedback(&DiscreteSs::gain(1.0, plant.period_s))
 }
 
 /// The range of g = κ/ε (N·s/m) with a stable loop inside the boundary layer.
@@ -104,5 +106,8 @@ pub fn boundary_layer_gain_limit(
             hi = mid;
         }
     }
-    Ok(Some(GainLimit { max_kappa_over_eps: lo, radius_at_half: radius(0.5 * lo)? }))
+    Ok(Some(GainLimit {
+        max_kappa_over_eps: lo,
+        radius_at_half: radius(0.5 * lo)?,
+    }))
 }

@@ -17,7 +17,10 @@ pub struct Setpoint {
 impl Setpoint {
     /// Standing still at `position_m`.
     pub fn hold(position_m: f64) -> Self {
-        Self { position_m, ..Self::default() }
+        Self {
+            position_m,
+            ..Self::default()
+        }
     }
 }
 

@@ -23,7 +23,11 @@ impl GaussianNoise {
             z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
             z ^ (z >> 31)
         };
-        Self { std, s: [next(), next(), next(), next()], spare: None }
+        Self {
+            std,
+            s: [next(), next(), next(), next()],
+            spare: None,
+        }
     }
 
     fn next_u64(&mut self) -> u64 {

@@ -44,10 +44,16 @@ pub struct JerkLimitedMove {
 impl JerkLimitedMove {
     /// Plans a move from `from_m` to `to_m` within `limits`.
     pub fn new(from_m: f64, to_m: f64, limits: MoveLimits) -> Result<Self, ProfileError> {
-        let MoveLimits { velocity_mps: v, accel_mps2: a, jerk_mps3: j } = limits;
+        let MoveLimits {
+            velocity_mps: v,
+            accel_mps2: a,
+            jerk_mps3: j,
+        } = limits;
         for (name, x) in [("velocity", v), ("acceleration", a), ("jerk", j)] {
             if !(x.is_finite() && x > 0.0) {
-                return Err(ProfileError(format!("move {name} limit must be positive, got {x}")));
+                return Err(ProfileError(format!(
+                    "move {name} limit must be positive, got {x}"
+                )));
             }
         }
         if !(from_m.is_finite() && to_m.is_finite()) {
@@ -112,7 +118,11 @@ impl Profile for JerkLimitedMove {
             let i = (0..7).rev().find(|&i| t_s >= self.t[i]).unwrap_or(0);
             integrate(self.start[i], self.jerk[i], t_s - self.t[i])
         };
-        Setpoint { position_m: state[0], velocity_mps: state[1], accel_mps2: state[2] }
+        Setpoint {
+            position_m: state[0],
+            velocity_mps: state[1],
+            accel_mps2: state[2],
+        }
     }
 
     fn duration_s(&self) -> f64 {

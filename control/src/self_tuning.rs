@@ -30,14 +30,22 @@ pub struct GainBounds {
 impl Default for GainBounds {
     /// Fig. 5's axes: κ ∈ [0, 150], ε ∈ [0.001, 0.02].
     fn default() -> Self {
-        Self { kappa_min: 0.0, kappa_max: 150.0, eps_min: 0.001, eps_max: 0.02 }
+        Self {
+            kappa_min: 0.0,
+            kappa_max: 150.0,
+            eps_min: 0.001,
+            eps_max: 0.02,
+        }
     }
 }
 
 impl GainBounds {
     /// The nearest gains inside the bounds.
     pub fn project(&self, kappa: f64, eps: f64) -> IsmcGains {
-        IsmcGains { kappa: kappa.clamp(self.kappa_min, self.kappa_max), eps: eps.clamp(self.eps_min, self.eps_max) }
+        IsmcGains {
+            kappa: kappa.clamp(self.kappa_min, self.kappa_max),
+            eps: eps.clamp(self.eps_min, self.eps_max),
+        }
     }
 }
 
@@ -60,7 +68,13 @@ pub struct TunerConfig {
 
 impl Default for TunerConfig {
     fn default() -> Self {
-        Self { beta: 0.4, max_condition: 1e8, lm_damping: 1e-2, max_relative_step: 0.5, bounds: GainBounds::default() }
+        Self {
+            beta: 0.4,
+            max_condition: 1e8,
+            lm_damping: 1e-2,
+            max_relative_step: 0.5,
+            bounds: GainBounds::default(),
+        }
     }
 }
 
@@ -87,7 +101,13 @@ pub struct Update {
 
 /// One Gauss-Newton (or Levenberg-Marquardt) update from the gains an experiment ran with,
 /// its windowed error and the error gradients.
-pub fn update(gains: IsmcGains, e: &[f64], grads: &ErrorGradients, beta: f64, cfg: &TunerConfig) -> Update {
+pub fn update(
+    gains: IsmcGains,
+    e: &[f64],
+    grads: &ErrorGradients,
+    beta: f64,
+    cfg: &TunerConfig,
+) -> Update {
     let scale = [gains.kappa.abs().max(1.0), gains.eps];
     let (mut h, mut g) = ([[0.0; 2]; 2], [0.0; 2]);
     for ((&ek, &pk), &pe) in e.iter().zip(&grads.de_dkappa).zip(&grads.de_deps) {
@@ -103,8 +123,16 @@ pub fn update(gains: IsmcGains, e: &[f64], grads: &ErrorGradients, beta: f64, cf
     let (tr, det) = (h[0][0] + h[1][1], h[0][0] * h[1][1] - h[0][1] * h[1][0]);
     let disc = (0.25 * tr * tr - det).max(0.0).sqrt();
     let (l_max, l_min) = (0.5 * tr + disc, 0.5 * tr - disc);
-    let condition = if l_min > 0.0 { l_max / l_min } else { f64::INFINITY };
-    let kind = if condition <= cfg.max_condition { StepKind::GaussNewton } else { StepKind::LevenbergMarquardt };
+    let condition = if l_min > 0.0 {
+        l_max / l_min
+    } else {
+        f64::INFINITY
+    };
+    let kind = if condition <= cfg.max_condition {
+        StepKind::GaussNewton
+    } else {
+        StepKind::LevenbergMarquardt
+    };
     if kind == StepKind::LevenbergMarquardt {
         let mu = cfg.lm_damping * 0.5 * tr;
         h[0][0] += mu;
@@ -113,12 +141,23 @@ pub fn update(gains: IsmcGains, e: &[f64], grads: &ErrorGradients, beta: f64, cf
     let det = h[0][0] * h[1][1] - h[0][1] * h[1][0];
     if !(det > 0.0 && det.is_finite()) {
         // No information in the gradients (e.g. PD mode): stay.
-        return Update { gains, kind, condition };
+        return Update {
+            gains,
+            kind,
+            condition,
+        };
     }
-    let mut step = [(h[1][1] * g[0] - h[0][1] * g[1]) / det, (-h[1][0] * g[0] + h[0][0] * g[1]) / det];
+    let mut step = [
+        (h[1][1] * g[0] - h[0][1] * g[1]) / det,
+        (-h[1][0] * g[0] + h[0][0] * g[1]) / det,
+    ];
     // The full step, clipped to the trust region, then damped by β: a rejection halves both.
     let largest = step[0].abs().max(step[1].abs());
-    let clip = if largest > cfg.max_relative_step { cfg.max_relative_step / largest } else { 1.0 };
+    let clip = if largest > cfg.max_relative_step {
+        cfg.max_relative_step / largest
+    } else {
+        1.0
+    };
     step = step.map(|x| -beta * clip * x);
     // A coordinate that leaves the bounds is held on its bound, and the other one takes the
     // damped 1-D Gauss-Newton step of the linearised error with that held change included,
@@ -141,8 +180,15 @@ pub fn update(gains: IsmcGains, e: &[f64], grads: &ErrorGradients, beta: f64, cf
             };
         }
     }
-    let next = cfg.bounds.project(current[0] + scale[0] * step[0], current[1] + scale[1] * step[1]);
-    Update { gains: next, kind, condition }
+    let next = cfg.bounds.project(
+        current[0] + scale[0] * step[0],
+        current[1] + scale[1] * step[1],
+    );
+    Update {
+        gains: next,
+        kind,
+        condition,
+    }
 }
 
 /// Whether the gains just tried became the new best.
@@ -198,7 +244,12 @@ pub struct SelfTuner {
 impl SelfTuner {
     /// A tuner that has seen nothing yet.
     pub fn new(cfg: TunerConfig) -> Self {
-        Self { cfg, beta: cfg.beta, best: None, k: 0 }
+        Self {
+            cfg,
+            beta: cfg.beta,
+            best: None,
+            k: 0,
+        }
     }
 
     /// The best gains seen so far and their cost.
@@ -213,7 +264,12 @@ impl SelfTuner {
         let improved = self.best.as_ref().is_none_or(|b| cost < b.cost);
         let verdict = if improved {
             self.beta = self.cfg.beta;
-            self.best = Some(Best { gains: tried, cost, e: e.to_vec(), grads });
+            self.best = Some(Best {
+                gains: tried,
+                cost,
+                e: e.to_vec(),
+                grads,
+            });
             Verdict::Accepted
         } else {
             self.beta *= 0.5;

@@ -29,7 +29,10 @@ pub struct LinearPlant<const N: usize> {
 impl<const N: usize> LinearPlant<N> {
     /// The plant at rest.
     pub fn new(sys: FixedSs<N>) -> Self {
-        Self { sys, x: SVector::zeros() }
+        Self {
+            sys,
+            x: SVector::zeros(),
+        }
     }
 }
 
@@ -59,7 +62,10 @@ pub struct Step {
 impl Step {
     /// Always on.
     pub fn constant(value: f64) -> Self {
-        Self { at_s: f64::NEG_INFINITY, value }
+        Self {
+            at_s: f64::NEG_INFINITY,
+            value,
+        }
     }
 
     /// The value at `t_s`.
@@ -123,7 +129,10 @@ pub struct Measurement {
 impl<P: Plant> Stage<P> {
     /// A stage at sample 0. The extra delay is capped at [`MAX_EXTRA_DELAY`].
     pub fn new(plant: P, period_s: f64, config: StageConfig) -> Self {
-        let config = StageConfig { extra_delay: config.extra_delay.min(MAX_EXTRA_DELAY), ..config };
+        let config = StageConfig {
+            extra_delay: config.extra_delay.min(MAX_EXTRA_DELAY),
+            ..config
+        };
         Self {
             plant,
             period_s,
@@ -139,7 +148,12 @@ impl<P: Plant> Stage<P> {
         let t_s = self.t_s();
         let y = self.plant.position_m();
         let measured_m = y + self.config.disturbance.output_m.at(t_s) + self.noise.sample();
-        Measurement { k: self.k, t_s, position_m: y, measured_m }
+        Measurement {
+            k: self.k,
+            t_s,
+            position_m: y,
+            measured_m,
+        }
     }
 
     /// Applies the command of the current period and moves to the next one.

@@ -40,7 +40,11 @@ impl Default for WaferExchange {
     fn default() -> Self {
         Self {
             distance_m: 0.2,
-            limits: MoveLimits { velocity_mps: 1.0, accel_mps2: 10.0, jerk_mps3: 1000.0 },
+            limits: MoveLimits {
+                velocity_mps: 1.0,
+                accel_mps2: 10.0,
+                jerk_mps3: 1000.0,
+            },
             force_disturbance_n: -20.0,
             noise_std_m: 1e-9,
             noise_seed: 5000,
@@ -89,7 +93,11 @@ impl WaferExchange {
     pub fn schedule(&self, period_s: f64) -> Scheduled<JerkLimitedMove> {
         let profile = JerkLimitedMove::new(0.0, self.distance_m, self.limits)
             .expect("the experiment's limits are valid");
-        Scheduled { profile, start_k: (self.pre_roll_s / period_s).round() as u64, period_s }
+        Scheduled {
+            profile,
+            start_k: (self.pre_roll_s / period_s).round() as u64,
+            period_s,
+        }
     }
 
     /// The plant side: the model's plant with the experiment's disturbance and noise; sample 0
@@ -98,13 +106,20 @@ impl WaferExchange {
         let t = model.period_s();
         let sched = self.schedule(t);
         let config = StageConfig {
-            disturbance: Disturbance { force_n: Step::constant(self.force_disturbance_n), output_m: Step::default() },
+            disturbance: Disturbance {
+                force_n: Step::constant(self.force_disturbance_n),
+                output_m: Step::default(),
+            },
             noise_std_m: self.noise_std_m,
             noise_seed: self.noise_seed,
             extra_delay: 0,
             t0_s: -(sched.end_k() as f64) * t,
         };
-        Stage::new(LinearPlant::new(model.plant_fixed().expect("8th-order plant")), t, config)
+        Stage::new(
+            LinearPlant::new(model.plant_fixed().expect("8th-order plant")),
+            t,
+            config,
+        )
     }
 
     /// Runs `law` through the experiment on `model`.
@@ -115,7 +130,11 @@ impl WaferExchange {
         let n = end + (self.window_s / t).round() as usize + 1;
         let mut stage = self.stage(model);
         let trace = simulate(&mut stage, law, |k| sched.at(k), n);
-        Run { trace, window_start: end, window_end: n }
+        Run {
+            trace,
+            window_start: end,
+            window_end: n,
+        }
     }
 
     /// The setpoint of sample k (for callers that drive the loop themselves).
@@ -141,11 +160,21 @@ pub fn tune_in_simulation(
     let mut gains = IsmcGains::new(spec.kappa, spec.eps).map_err(|e| crate::lti::LtiError(e.0))?;
     let mut rows = Vec::with_capacity(iterations);
     for _ in 0..iterations {
-        let mut law = crate::any_law::IsmcSpec { kappa: gains.kappa, eps: gains.eps, ..spec }
-            .build(model)
-            .map_err(|e| crate::lti::LtiError(e.0))?;
+        let mut law = crate::any_law::IsmcSpec {
+            kappa: gains.kappa,
+            eps: gains.eps,
+            ..spec
+        }
+        .build(model)
+        .map_err(|e| crate::lti::LtiError(e.0))?;
         let run = exp.run(model, &mut law);
-        let grads = gradients_forward(&sm, &run.trace.sliding, gains, spec.mode, run.window_start..run.window_end);
+        let grads = gradients_forward(
+            &sm,
+            &run.trace.sliding,
+            gains,
+            spec.mode,
+            run.window_start..run.window_end,
+        );
         let row = tuner.observe(gains, run.window_error(), grads);
         gains = row.next;
         rows.push(row);

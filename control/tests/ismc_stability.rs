@@ -21,7 +21,9 @@ fn limit(form: Derivative) -> f64 {
 fn nyquist_limit(form: Derivative) -> f64 {
     let m = seed000();
     let (p, c) = (m.plant(), m.controller());
-    let pm = p.series(&sigma_map(&c, m.mass_kg(), form).unwrap()).unwrap();
+    let pm = p
+        .series(&sigma_map(&c, m.mass_kg(), form).unwrap())
+        .unwrap();
     let pc = p.series(&c).unwrap();
     let h = |f: f64| {
         let w = 2.0 * std::f64::consts::PI * f * m.period_s();
@@ -38,7 +40,11 @@ fn nyquist_limit(form: Derivative) -> f64 {
         }
         for _ in 0..60 {
             let mid = 0.5 * (lo + hi);
-            if h(mid).im.signum() == h(lo).im.signum() { lo = mid } else { hi = mid }
+            if h(mid).im.signum() == h(lo).im.signum() {
+                lo = mid
+            } else {
+                hi = mid
+            }
         }
         let v = h(lo);
         if v.re < 0.0 {
@@ -55,7 +61,10 @@ fn eigenvalue_and_nyquist_limits_agree() {
         // The critical pole pair crosses the unit circle slowly (d|z|/dg ≈ 3e-8 per N·s/m for
         // BDF2), so the ~1e-7 accuracy of the eigenvalues of this badly scaled 19-state loop
         // moves the eigenvalue estimate by a few N·s/m: agreement to 5e-4 is what they allow.
-        assert!((a - b).abs() < 5e-4 * a, "{form:?}: eigenvalues {a}, Nyquist {b}");
+        assert!(
+            (a - b).abs() < 5e-4 * a,
+            "{form:?}: eigenvalues {a}, Nyquist {b}"
+        );
     }
 }
 
@@ -70,11 +79,23 @@ fn bdf2_moves_the_limit_above_the_papers_fig6_gains() {
 fn pid_tail_error(form: Derivative, kappa_over_eps: f64) -> f64 {
     let m = seed000();
     let eps = 0.005;
-    let spec = IsmcSpec { mode: IsmcMode::Pid, kappa: kappa_over_eps * eps, eps, ff_delay: 3, derivative: form };
-    let exp = WaferExchange { window_s: 0.6, ..WaferExchange::default() };
+    let spec = IsmcSpec {
+        mode: IsmcMode::Pid,
+        kappa: kappa_over_eps * eps,
+        eps,
+        ff_delay: 3,
+        derivative: form,
+    };
+    let exp = WaferExchange {
+        window_s: 0.6,
+        ..WaferExchange::default()
+    };
     let run = exp.run(&m, &mut spec.build(&m).unwrap());
     let e = run.window_error();
-    e[e.len() - 500..].iter().map(|x| x.abs()).fold(0.0, f64::max)
+    e[e.len() - 500..]
+        .iter()
+        .map(|x| x.abs())
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -92,7 +113,14 @@ fn simulation_confirms_the_limit() {
 fn the_loop_is_stable_just_above_zero_gain() {
     // With g → 0 the integrator pole sits just inside z = 1; the limit search starts there.
     let m = seed000();
-    let l = control::ismc_stability::boundary_layer_loop(&m.plant(), &m.controller(), m.mass_kg(), Derivative::Bdf2, 1.0).unwrap();
+    let l = control::ismc_stability::boundary_layer_loop(
+        &m.plant(),
+        &m.controller(),
+        m.mass_kg(),
+        Derivative::Bdf2,
+        1.0,
+    )
+    .unwrap();
     let r = l.spectral_radius();
     assert!(r < 1.0 && r > 0.999, "{r}");
     let _ = DiscreteSs::gain(1.0, m.period_s());

@@ -30,7 +30,10 @@ fn zoh_of_a_double_integrator_is_the_textbook_form() {
         let z = z_at(f);
         let want = (z + 1.0) * (T * T / (2.0 * m)) / ((z - 1.0) * (z - 1.0));
         let got = d.eval(z);
-        assert!((got - want).norm() < 1e-10 * want.norm(), "{f} Hz: {got} vs {want}");
+        assert!(
+            (got - want).norm() < 1e-10 * want.norm(),
+            "{f} Hz: {got} vs {want}"
+        );
     }
 }
 
@@ -89,10 +92,19 @@ fn poles_and_stability() {
 
 #[test]
 fn fixed_step_equals_the_impulse_response() {
-    let g = DiscreteSs::from_sos(&[[0.2, 0.1, 0.05, 1.0, -1.2, 0.5], [1.0, -0.3, 0.0, 1.0, -0.2, 0.01]], T).unwrap();
+    let g = DiscreteSs::from_sos(
+        &[
+            [0.2, 0.1, 0.05, 1.0, -1.2, 0.5],
+            [1.0, -0.3, 0.0, 1.0, -0.2, 0.01],
+        ],
+        T,
+    )
+    .unwrap();
     let fixed: FixedSs<4> = (&g).try_into().unwrap();
     let mut x = SVector::zeros();
-    let y: Vec<f64> = (0..30).map(|k| fixed.step(&mut x, if k == 0 { 1.0 } else { 0.0 })).collect();
+    let y: Vec<f64> = (0..30)
+        .map(|k| fixed.step(&mut x, if k == 0 { 1.0 } else { 0.0 }))
+        .collect();
     for (a, b) in y.iter().zip(g.impulse_response(30)) {
         assert!((a - b).abs() < 1e-15);
     }
@@ -107,8 +119,30 @@ fn delay_is_a_pure_shift() {
 
 #[test]
 fn mismatched_sizes_and_rates_are_errors() {
-    assert!(DiscreteSs::new(DMatrix::zeros(2, 2), DVector::zeros(3), RowDVector::zeros(2), 0.0, T).is_err());
-    assert!(DiscreteSs::gain(1.0, T).series(&DiscreteSs::gain(1.0, 2.0 * T)).is_err());
+    assert!(
+        DiscreteSs::new(
+            DMatrix::zeros(2, 2),
+            DVector::zeros(3),
+            RowDVector::zeros(2),
+            0.0,
+            T
+        )
+        .is_err()
+    );
+    assert!(
+        DiscreteSs::gain(1.0, T)
+            .series(&DiscreteSs::gain(1.0, 2.0 * T))
+            .is_err()
+    );
     assert!(DiscreteSs::gain(1.0, 0.0).period_s == 0.0);
-    assert!(DiscreteSs::new(DMatrix::zeros(0, 0), DVector::zeros(0), RowDVector::zeros(0), 0.0, -1.0).is_err());
+    assert!(
+        DiscreteSs::new(
+            DMatrix::zeros(0, 0),
+            DVector::zeros(0),
+            RowDVector::zeros(0),
+            0.0,
+            -1.0
+        )
+        .is_err()
+    );
 }

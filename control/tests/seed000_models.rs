@@ -21,7 +21,16 @@ fn controller_zeros() -> Vec<Complex<f64>> {
     seed000()
         .controller_sections()
         .iter()
-        .flat_map(|s| if s[0] == 0.0 { vec![-s[2] / s[1]].into_iter().map(|r| Complex::new(r, 0.0)).collect::<Vec<_>>() } else { quadratic_roots(s[0], s[1], s[2]).to_vec() })
+        .flat_map(|s| {
+            if s[0] == 0.0 {
+                vec![-s[2] / s[1]]
+                    .into_iter()
+                    .map(|r| Complex::new(r, 0.0))
+                    .collect::<Vec<_>>()
+            } else {
+                quadratic_roots(s[0], s[1], s[2]).to_vec()
+            }
+        })
         .collect()
 }
 
@@ -29,9 +38,15 @@ fn controller_zeros() -> Vec<Complex<f64>> {
 fn plant_has_two_poles_at_one_and_the_rest_stable() {
     let poles = seed000().plant().poles();
     assert_eq!(poles.len(), 8);
-    let at_one = poles.iter().filter(|p| (**p - Complex::new(1.0, 0.0)).norm() < 1e-6).count();
+    let at_one = poles
+        .iter()
+        .filter(|p| (**p - Complex::new(1.0, 0.0)).norm() < 1e-6)
+        .count();
     assert_eq!(at_one, 2, "poles: {poles:?}");
-    for p in poles.iter().filter(|p| (**p - Complex::new(1.0, 0.0)).norm() >= 1e-6) {
+    for p in poles
+        .iter()
+        .filter(|p| (**p - Complex::new(1.0, 0.0)).norm() >= 1e-6)
+    {
         assert!(p.norm() < 1.0, "unstable plant pole {p}");
     }
 }
@@ -40,8 +55,15 @@ fn plant_has_two_poles_at_one_and_the_rest_stable() {
 fn cascade_state_space_matches_the_second_order_sections() {
     let model = seed000();
     let freqs: Vec<f64> = (1..=249).map(|i| i as f64 * 10.0).collect();
-    for (ss, sos) in [(model.plant(), model.plant_sos()), (model.controller(), model.controller_sos())] {
-        for (a, b) in ss.freq_response(&freqs).iter().zip(sos.freq_response(&freqs)) {
+    for (ss, sos) in [
+        (model.plant(), model.plant_sos()),
+        (model.controller(), model.controller_sos()),
+    ] {
+        for (a, b) in ss
+            .freq_response(&freqs)
+            .iter()
+            .zip(sos.freq_response(&freqs))
+        {
             assert!((a - b).norm() <= 1e-9 * b.norm(), "{a} vs {b}");
         }
     }
@@ -56,8 +78,14 @@ fn implied_mass_from_the_double_integrator() {
     let (d1, d2) = (1e-5, 2e-5);
     let at_zero = 2.0 * lim(d1) - lim(d2);
     let m = T * T / at_zero;
-    assert!((m - seed000().mass_kg()).abs() < 0.05, "implied mass {m} kg");
-    assert!((128.0..=151.0).contains(&m), "{m} outside what the printed digits allow");
+    assert!(
+        (m - seed000().mass_kg()).abs() < 0.05,
+        "implied mass {m} kg"
+    );
+    assert!(
+        (128.0..=151.0).contains(&m),
+        "{m} outside what the printed digits allow"
+    );
 }
 
 #[test]
@@ -79,8 +107,18 @@ fn controller_notches_at_115_and_200_hz() {
 fn controller_low_pass_at_120_hz_and_pd_below() {
     let model = seed000();
     let c = model.controller();
-    let poles: Vec<(f64, f64)> = c.poles().into_iter().filter(|p| p.im > 0.0).map(s_plane).collect();
-    assert!(poles.iter().any(|(f, zeta)| (f - 120.0).abs() < 1.0 && (zeta - 0.59).abs() < 0.02), "{poles:?}");
+    let poles: Vec<(f64, f64)> = c
+        .poles()
+        .into_iter()
+        .filter(|p| p.im > 0.0)
+        .map(s_plane)
+        .collect();
+    assert!(
+        poles
+            .iter()
+            .any(|(f, zeta)| (f - 120.0).abs() < 1.0 && (zeta - 0.59).abs() < 0.02),
+        "{poles:?}"
+    );
     // Below the filters C_fb is the PD kp + kv s: DC gain kp, and kv s at a few Hz.
     let (kp, kv) = model.pd_gains();
     let dc = c.eval(Complex::new(1.0, 0.0)).re;
@@ -89,7 +127,12 @@ fn controller_low_pass_at_120_hz_and_pd_below() {
     let w = 2.0 * std::f64::consts::PI * f;
     let pd = Complex::new(kp, kv * w);
     let cf = c.freq_response(&[f])[0];
-    assert!((cf.norm() / pd.norm() - 1.0).abs() < 0.02, "|C(2 Hz)| {} vs PD {}", cf.norm(), pd.norm());
+    assert!(
+        (cf.norm() / pd.norm() - 1.0).abs() < 0.02,
+        "|C(2 Hz)| {} vs PD {}",
+        cf.norm(),
+        pd.norm()
+    );
 }
 
 #[test]
@@ -107,7 +150,9 @@ fn closed_loop_is_stable_with_the_margins_of_the_note() {
 #[test]
 fn printed_model_is_unusable_as_the_note_says() {
     // The companion form with the printed digits has no pole at 1 and an unstable pair.
-    let row = [6.164, -1.056, 0.4204, -0.1059, 0.03431, -0.01383, 0.006253, -0.001202];
+    let row = [
+        6.164, -1.056, 0.4204, -0.1059, 0.03431, -0.01383, 0.006253, -0.001202,
+    ];
     let sub = [16.0, 4.0, 4.0, 2.0, 1.0, 0.5, 0.5];
     let mut a = nalgebra::DMatrix::zeros(8, 8);
     for j in 0..8 {

@@ -26,12 +26,17 @@ impl Linear {
 
     fn error(&self, g: IsmcGains) -> Vec<f64> {
         (0..self.e0.len())
-            .map(|i| self.e0[i] + self.pk[i] * (g.kappa - self.p0[0]) + self.pe[i] * (g.eps - self.p0[1]))
+            .map(|i| {
+                self.e0[i] + self.pk[i] * (g.kappa - self.p0[0]) + self.pe[i] * (g.eps - self.p0[1])
+            })
             .collect()
     }
 
     fn grads(&self) -> ErrorGradients {
-        ErrorGradients { de_dkappa: self.pk.clone(), de_deps: self.pe.clone() }
+        ErrorGradients {
+            de_dkappa: self.pk.clone(),
+            de_deps: self.pe.clone(),
+        }
     }
 
     fn cost(&self, g: IsmcGains) -> f64 {
@@ -43,7 +48,12 @@ fn wide_open() -> TunerConfig {
     TunerConfig {
         beta: 1.0,
         max_relative_step: f64::INFINITY,
-        bounds: GainBounds { kappa_min: 0.0, kappa_max: 1e6, eps_min: 1e-9, eps_max: 1e3 },
+        bounds: GainBounds {
+            kappa_min: 0.0,
+            kappa_max: 1e6,
+            eps_min: 1e-9,
+            eps_max: 1e3,
+        },
         ..TunerConfig::default()
     }
 }
@@ -51,7 +61,10 @@ fn wide_open() -> TunerConfig {
 #[test]
 fn full_gauss_newton_step_lands_on_the_least_squares_optimum() {
     let lin = Linear::new();
-    let g0 = IsmcGains { kappa: 100.0, eps: 0.005 };
+    let g0 = IsmcGains {
+        kappa: 100.0,
+        eps: 0.005,
+    };
     let up = update(g0, &lin.error(g0), &lin.grads(), 1.0, &wide_open());
     assert_eq!(up.kind, StepKind::GaussNewton);
     // At the optimum the residual is orthogonal to both gradient columns.
@@ -66,20 +79,35 @@ fn full_gauss_newton_step_lands_on_the_least_squares_optimum() {
 #[test]
 fn damped_step_goes_downhill_by_beta_of_the_way() {
     let lin = Linear::new();
-    let g0 = IsmcGains { kappa: 100.0, eps: 0.005 };
+    let g0 = IsmcGains {
+        kappa: 100.0,
+        eps: 0.005,
+    };
     let full = update(g0, &lin.error(g0), &lin.grads(), 1.0, &wide_open()).gains;
     let damped = update(g0, &lin.error(g0), &lin.grads(), 0.4, &wide_open()).gains;
-    assert!((damped.kappa - (g0.kappa + 0.4 * (full.kappa - g0.kappa))).abs() < 1e-9 * full.kappa.abs().max(1.0));
+    assert!(
+        (damped.kappa - (g0.kappa + 0.4 * (full.kappa - g0.kappa))).abs()
+            < 1e-9 * full.kappa.abs().max(1.0)
+    );
     assert!((damped.eps - (g0.eps + 0.4 * (full.eps - g0.eps))).abs() < 1e-12);
-    assert!(lin.cost(damped) < lin.cost(g0), "the corrected (24) must not step uphill");
+    assert!(
+        lin.cost(damped) < lin.cost(g0),
+        "the corrected (24) must not step uphill"
+    );
 }
 
 #[test]
 fn parallel_gradients_fall_back_to_levenberg_marquardt() {
     // Only κ/ε matters: ∂e/∂ε = −(κ/ε)·∂e/∂κ, the columns are parallel and PᵀP singular.
     let lin = Linear::new();
-    let g0 = IsmcGains { kappa: 100.0, eps: 0.005 };
-    let grads = ErrorGradients { de_dkappa: lin.pk.clone(), de_deps: lin.pk.iter().map(|x| -x * 100.0 / 0.005).collect() };
+    let g0 = IsmcGains {
+        kappa: 100.0,
+        eps: 0.005,
+    };
+    let grads = ErrorGradients {
+        de_dkappa: lin.pk.clone(),
+        de_deps: lin.pk.iter().map(|x| -x * 100.0 / 0.005).collect(),
+    };
     let up = update(g0, &lin.error(g0), &grads, 0.4, &TunerConfig::default());
     assert_eq!(up.kind, StepKind::LevenbergMarquardt);
     assert!(up.gains.kappa.is_finite() && up.gains.eps.is_finite());
@@ -89,23 +117,49 @@ fn parallel_gradients_fall_back_to_levenberg_marquardt() {
 #[test]
 fn steps_stay_inside_the_bounds_and_hold_the_bound_coordinate() {
     let lin = Linear::new();
-    let g0 = IsmcGains { kappa: 100.0, eps: 0.005 };
-    let bounds = GainBounds { kappa_min: 0.0, kappa_max: 101.0, eps_min: 0.001, eps_max: 0.02 };
-    let cfg = TunerConfig { bounds, ..wide_open() };
+    let g0 = IsmcGains {
+        kappa: 100.0,
+        eps: 0.005,
+    };
+    let bounds = GainBounds {
+        kappa_min: 0.0,
+        kappa_max: 101.0,
+        eps_min: 0.001,
+        eps_max: 0.02,
+    };
+    let cfg = TunerConfig {
+        bounds,
+        ..wide_open()
+    };
     let free = update(g0, &lin.error(g0), &lin.grads(), 1.0, &wide_open()).gains;
-    assert!(free.kappa > 101.0, "the test needs an unconstrained optimum past the bound: {free:?}");
+    assert!(
+        free.kappa > 101.0,
+        "the test needs an unconstrained optimum past the bound: {free:?}"
+    );
     let up = update(g0, &lin.error(g0), &lin.grads(), 1.0, &cfg).gains;
     assert_eq!(up.kappa, 101.0);
     // ε is the 1-D least-squares optimum with κ held at the bound.
-    let better = |de: f64| lin.cost(IsmcGains { eps: up.eps + de, ..up }) >= lin.cost(up);
+    let better = |de: f64| {
+        lin.cost(IsmcGains {
+            eps: up.eps + de,
+            ..up
+        }) >= lin.cost(up)
+    };
     assert!(better(1e-6) && better(-1e-6));
 }
 
 #[test]
 fn a_worse_experiment_is_rejected_and_beta_halved_from_the_best() {
     let lin = Linear::new();
-    let mut tuner = SelfTuner::new(TunerConfig { beta: 0.5, max_relative_step: f64::INFINITY, ..wide_open() });
-    let g0 = IsmcGains { kappa: 100.0, eps: 0.005 };
+    let mut tuner = SelfTuner::new(TunerConfig {
+        beta: 0.5,
+        max_relative_step: f64::INFINITY,
+        ..wide_open()
+    });
+    let g0 = IsmcGains {
+        kappa: 100.0,
+        eps: 0.005,
+    };
     let first = tuner.observe(g0, &lin.error(g0), lin.grads());
     assert_eq!(first.verdict, Verdict::Accepted);
     // Pretend the proposed experiment came out worse than the first.
@@ -124,11 +178,38 @@ fn tuning_the_wafer_exchange_in_simulation_lowers_the_cost() {
     use control::ismc::{Derivative, IsmcMode};
     use control::models::seed000;
     use control::wafer_exchange::{WaferExchange, tune_in_simulation};
-    let spec = IsmcSpec { mode: IsmcMode::Smc, kappa: 140.0, eps: 0.015, ff_delay: 3, derivative: Derivative::Bdf2 };
-    let rows = tune_in_simulation(&seed000(), &WaferExchange::default(), spec, 15, TunerConfig::default()).unwrap();
-    let accepted: Vec<f64> = rows.iter().filter(|r| r.verdict == Verdict::Accepted).map(|r| r.cost).collect();
-    assert!(accepted.windows(2).all(|w| w[1] < w[0]), "accepted costs must fall: {accepted:?}");
-    assert!(accepted.last().unwrap() < &(0.6 * accepted[0]), "{accepted:?}");
+    let spec = IsmcSpec {
+        mode: IsmcMode::Smc,
+        kappa: 140.0,
+        eps: 0.015,
+        ff_delay: 3,
+        derivative: Derivative::Bdf2,
+    };
+    let rows = tune_in_simulation(
+        &seed000(),
+        &WaferExchange::default(),
+        spec,
+        15,
+        TunerConfig::default(),
+    )
+    .unwrap();
+    let accepted: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.verdict == Verdict::Accepted)
+        .map(|r| r.cost)
+        .collect();
+    assert!(
+        accepted.windows(2).all(|w| w[1] < w[0]),
+        "accepted costs must fall: {accepted:?}"
+    );
+    assert!(
+        accepted.last().unwrap() < &(0.6 * accepted[0]),
+        "{accepted:?}"
+    );
     let b = GainBounds::default();
-    assert!(rows.iter().all(|r| (b.kappa_min..=b.kappa_max).contains(&r.next.kappa) && (b.eps_min..=b.eps_max).contains(&r.next.eps)));
+    assert!(
+        rows.iter()
+            .all(|r| (b.kappa_min..=b.kappa_max).contains(&r.next.kappa)
+                && (b.eps_min..=b.eps_max).contains(&r.next.eps))
+    );
 }

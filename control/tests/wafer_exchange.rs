@@ -9,7 +9,13 @@ use control::wafer_exchange::{Run, WaferExchange};
 
 fn run(mode: IsmcMode, derivative: Derivative) -> Run {
     let model = seed000();
-    let spec = IsmcSpec { mode, kappa: 100.0, eps: 0.005, ff_delay: 3, derivative };
+    let spec = IsmcSpec {
+        mode,
+        kappa: 100.0,
+        eps: 0.005,
+        ff_delay: 3,
+        derivative,
+    };
     WaferExchange::default().run(&model, &mut spec.build(&model).unwrap())
 }
 
@@ -19,7 +25,11 @@ fn pd_leaves_the_static_error_f_d_over_kp() {
     let exp = WaferExchange::default();
     let want = -exp.force_disturbance_n / kp; // f_d < 0 holds the stage short of the target
     let r = run(IsmcMode::Pd, Derivative::Bdf2);
-    assert!((r.final_error_m() - want).abs() < 0.01 * want, "{} vs {want}", r.final_error_m());
+    assert!(
+        (r.final_error_m() - want).abs() < 0.01 * want,
+        "{} vs {want}",
+        r.final_error_m()
+    );
     assert_eq!(r.overshoot_m(), 0.0);
 }
 
@@ -27,8 +37,15 @@ fn pd_leaves_the_static_error_f_d_over_kp() {
 fn pid_and_smc_remove_the_static_error() {
     for mode in [IsmcMode::Pid, IsmcMode::Smc] {
         let r = run(mode, Derivative::Bdf2);
-        assert!(r.final_error_m().abs() < 1e-7, "{mode:?}: {}", r.final_error_m());
-        assert!(r.cost() < 0.2 * run(IsmcMode::Pd, Derivative::Bdf2).cost(), "{mode:?}");
+        assert!(
+            r.final_error_m().abs() < 1e-7,
+            "{mode:?}: {}",
+            r.final_error_m()
+        );
+        assert!(
+            r.cost() < 0.2 * run(IsmcMode::Pd, Derivative::Bdf2).cost(),
+            "{mode:?}"
+        );
     }
 }
 

@@ -31,9 +31,17 @@ impl DiscreteSs {
     ) -> Result<Self, LtiError> {
         super::check_sizes(&a, b.len(), c.len())?;
         if !(period_s.is_finite() && period_s > 0.0) {
-            return Err(LtiError(format!("sample time must be positive, got {period_s}")));
+            return Err(LtiError(format!(
+                "sample time must be positive, got {period_s}"
+            )));
         }
-        Ok(Self { a, b, c, d, period_s })
+        Ok(Self {
+            a,
+            b,
+            c,
+            d,
+            period_s,
+        })
     }
 
     /// A static gain (no states).
@@ -86,7 +94,13 @@ impl DiscreteSs {
         b[0] = 1.0;
         let mut c = RowDVector::zeros(n);
         c[n - 1] = 1.0;
-        Self { a, b, c, d: 0.0, period_s }
+        Self {
+            a,
+            b,
+            c,
+            d: 0.0,
+            period_s,
+        }
     }
 
     /// Number of states.
@@ -113,14 +127,21 @@ impl DiscreteSs {
         let mut a = DMatrix::zeros(n, n);
         a.view_mut((0, 0), (n1, n1)).copy_from(&first.a);
         a.view_mut((n1, n1), (n2, n2)).copy_from(&self.a);
-        a.view_mut((n1, 0), (n2, n1)).copy_from(&(&self.b * &first.c));
+        a.view_mut((n1, 0), (n2, n1))
+            .copy_from(&(&self.b * &first.c));
         let mut b = DVector::zeros(n);
         b.rows_mut(0, n1).copy_from(&first.b);
         b.rows_mut(n1, n2).copy_from(&(&self.b * first.d));
         let mut c = RowDVector::zeros(n);
         c.columns_mut(0, n1).copy_from(&(&first.c * self.d));
         c.columns_mut(n1, n2).copy_from(&self.c);
-        Ok(Self { a, b, c, d: self.d * first.d, period_s: self.period_s })
+        Ok(Self {
+            a,
+            b,
+            c,
+            d: self.d * first.d,
+            period_s: self.period_s,
+        })
     }
 
     /// `self + other`, both driven by the same input (transfer function self + other).
@@ -137,12 +158,22 @@ impl DiscreteSs {
         let mut c = RowDVector::zeros(n);
         c.columns_mut(0, n1).copy_from(&self.c);
         c.columns_mut(n1, n2).copy_from(&other.c);
-        Ok(Self { a, b, c, d: self.d + other.d, period_s: self.period_s })
+        Ok(Self {
+            a,
+            b,
+            c,
+            d: self.d + other.d,
+            period_s: self.period_s,
+        })
     }
 
     /// The system scaled by `k` at its output.
     pub fn scaled(&self, k: f64) -> Self {
-        Self { c: &self.c * k, d: self.d * k, ..self.clone() }
+        Self {
+            c: &self.c * k,
+            d: self.d * k,
+            ..self.clone()
+        }
     }
 
     /// Negative feedback of `self` (forward path) around `back`: y = self·(r − back·y),
@@ -151,7 +182,9 @@ impl DiscreteSs {
         self.same_rate(back)?;
         let den = 1.0 + self.d * back.d;
         if den.abs() < 1e-12 {
-            return Err(LtiError("feedback loop is not well posed (1 + D·Db = 0)".into()));
+            return Err(LtiError(
+                "feedback loop is not well posed (1 + D·Db = 0)".into(),
+            ));
         }
         let (n1, n2) = (self.order(), back.order());
         let n = n1 + n2;
@@ -164,17 +197,25 @@ impl DiscreteSs {
         let u_xb = &back.c * (-1.0) - &y_xb * back.d;
         let u_r = 1.0 - back.d * y_r;
         let mut a = DMatrix::zeros(n, n);
-        a.view_mut((0, 0), (n1, n1)).copy_from(&(&self.a + &self.b * &u_x1));
+        a.view_mut((0, 0), (n1, n1))
+            .copy_from(&(&self.a + &self.b * &u_x1));
         a.view_mut((0, n1), (n1, n2)).copy_from(&(&self.b * &u_xb));
         a.view_mut((n1, 0), (n2, n1)).copy_from(&(&back.b * &y_x1));
-        a.view_mut((n1, n1), (n2, n2)).copy_from(&(&back.a + &back.b * &y_xb));
+        a.view_mut((n1, n1), (n2, n2))
+            .copy_from(&(&back.a + &back.b * &y_xb));
         let mut b = DVector::zeros(n);
         b.rows_mut(0, n1).copy_from(&(&self.b * u_r));
         b.rows_mut(n1, n2).copy_from(&(&back.b * y_r));
         let mut c = RowDVector::zeros(n);
         c.columns_mut(0, n1).copy_from(&y_x1);
         c.columns_mut(n1, n2).copy_from(&y_xb);
-        Ok(Self { a, b, c, d: y_r, period_s: self.period_s })
+        Ok(Self {
+            a,
+            b,
+            c,
+            d: y_r,
+            period_s: self.period_s,
+        })
     }
 
     /// Eigenvalues of A.

@@ -44,7 +44,10 @@ impl<const N: usize> TryFrom<&DiscreteSs> for FixedSs<N> {
 
     fn try_from(sys: &DiscreteSs) -> Result<Self, LtiError> {
         if sys.order() != N {
-            return Err(LtiError(format!("expected order {N}, the system has {}", sys.order())));
+            return Err(LtiError(format!(
+                "expected order {N}, the system has {}",
+                sys.order()
+            )));
         }
         Ok(Self {
             a: SMatrix::from_fn(|i, j| sys.a[(i, j)]),

@@ -64,7 +64,10 @@ impl StageModelFile {
         let file: Self =
             serde_json::from_str(text).map_err(|e| ModelError(format!("model file: {e}")))?;
         if !(file.period_s.is_finite() && file.period_s > 0.0) {
-            return Err(ModelError(format!("dT_s must be positive, got {}", file.period_s)));
+            return Err(ModelError(format!(
+                "dT_s must be positive, got {}",
+                file.period_s
+            )));
         }
         for (name, sys) in [("plant", &file.plant), ("controller", &file.controller)] {
             sys.cascade_ss
@@ -72,7 +75,10 @@ impl StageModelFile {
                 .map_err(|e| ModelError(format!("{name}.cascade_ss: {e}")))?;
         }
         if !(file.derived.m_kg.is_finite() && file.derived.m_kg > 0.0) {
-            return Err(ModelError(format!("derived.m_kg must be positive, got {}", file.derived.m_kg)));
+            return Err(ModelError(format!(
+                "derived.m_kg must be positive, got {}",
+                file.derived.m_kg
+            )));
         }
         Ok(file)
     }
@@ -84,7 +90,10 @@ impl StageModelFile {
 
     /// The plant P: force in N to position in m.
     pub fn plant(&self) -> DiscreteSs {
-        self.plant.cascade_ss.to_discrete(self.period_s).expect("checked at load")
+        self.plant
+            .cascade_ss
+            .to_discrete(self.period_s)
+            .expect("checked at load")
     }
 
     /// The plant as its second-order sections.
@@ -94,7 +103,10 @@ impl StageModelFile {
 
     /// The feedback controller C_fb: error in m to force in N.
     pub fn controller(&self) -> DiscreteSs {
-        self.controller.cascade_ss.to_discrete(self.period_s).expect("checked at load")
+        self.controller
+            .cascade_ss
+            .to_discrete(self.period_s)
+            .expect("checked at load")
     }
 
     /// The controller as its second-order sections.
@@ -135,8 +147,17 @@ impl StateSpaceData {
         if self.a.iter().any(|row| row.len() != n) {
             return Err(crate::lti::LtiError("A is not square".into()));
         }
-        let values = [self.a.iter().flatten().copied().collect::<Vec<_>>(), self.b.clone(), self.c.clone()];
-        if values.iter().flatten().chain([&self.d]).any(|v| !v.is_finite()) {
+        let values = [
+            self.a.iter().flatten().copied().collect::<Vec<_>>(),
+            self.b.clone(),
+            self.c.clone(),
+        ];
+        if values
+            .iter()
+            .flatten()
+            .chain([&self.d])
+            .any(|v| !v.is_finite())
+        {
             return Err(crate::lti::LtiError("non-finite entry".into()));
         }
         DiscreteSs::new(
