@@ -8,7 +8,8 @@
 #   --prefix DIR   install under DIR (default /usr/local). With a prefix other than /usr/local
 #                  everything lands below it: DIR/bin, DIR/etc/servo, DIR/lib/systemd/system,
 #                  DIR/share/doc/servo (for packaging, tests and trying it out).
-#   --bin-dir DIR  where the built binaries are (default: target/release of this checkout;
+#   --bin-dir DIR  where the built binaries are (default: target/release of this checkout, or
+#                  of $CARGO_TARGET_DIR;
 #                  build them first with `cargo build --release --workspace`).
 #   --dry-run      say what would be done, do nothing.
 #   --no-user      do not create the service user and group.
@@ -16,7 +17,7 @@ set -euo pipefail
 
 here=$(cd "$(dirname "$0")" && pwd)
 prefix=/usr/local
-bin_dir="$here/../target/release"
+bin_dir="${CARGO_TARGET_DIR:-$here/../target}/release"
 dry=0
 make_user=1
 while [ $# -gt 0 ]; do
