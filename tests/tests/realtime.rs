@@ -85,7 +85,8 @@ fn realtime_5khz_ismc_run_completes_and_reports_latency() {
     let axis = axis("rt-ismc");
     let st = five_second_run(
         &axis,
-        ismc_daemon_config(&axis, RT, 50),
+        // 250 cycles = 50 ms: this VM stalls for up to ≈ 20 ms; a stall is an overrun, not a fault.
+        ismc_daemon_config(&axis, RT, 250),
         wafer_plant_config(&axis, 100, ""),
         5000.0,
         0.2,
@@ -102,7 +103,8 @@ fn realtime_10khz_pfvsta_run_completes_and_reports_latency() {
     let axis = axis("rt-pfvsta");
     let st = five_second_run(
         &axis,
-        pfvsta_daemon_config(&axis, RT, 100),
+        // 500 cycles = 50 ms, as at 5 kHz.
+        pfvsta_daemon_config(&axis, RT, 500),
         linear_plant_config(&axis, 200),
         10_000.0,
         0.05,
