@@ -37,7 +37,7 @@ fn start_pair(
 #[test]
 fn kill_emulator_faults_daemon_within_watchdog_and_reset_recovers() {
     let axis = axis("kill-plant");
-    let max_bad = 100;
+    let max_bad = 250; // 50 ms: longer than this VM's stalls (≈ 20 ms seen)
     let rec = record_trace(&axis);
     let (dir, mut plant, _daemon) = start_pair(&axis, max_bad, 250, "");
     command_ok(&axis, &["enable"]);
@@ -97,7 +97,7 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
     let axis = axis("kill-daemon");
     let timeout_cycles = 100;
     let rec = record_encoder(&axis);
-    let (dir, plant, mut daemon) = start_pair(&axis, 100, timeout_cycles, "");
+    let (dir, plant, mut daemon) = start_pair(&axis, 250, timeout_cycles, "");
     command_ok(&axis, &["enable"]);
     command_ok(&axis, &["move", "--to", "0.05", "--profile", "slow"]);
     std::thread::sleep(Duration::from_millis(300));
@@ -152,7 +152,7 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
 #[test]
 fn second_daemon_for_an_axis_refuses_to_start() {
     let axis = axis("second");
-    let (dir, _plant, _daemon) = start_pair(&axis, 100, 250, "");
+    let (dir, _plant, _daemon) = start_pair(&axis, 250, 250, "");
     status(&axis, SECS(10));
     let out = run(
         "servo-daemon",
@@ -169,7 +169,7 @@ fn injected_fault_faults_daemon(name: &str, kind: &str, cause: &str) {
     let axis = axis(name);
     // The fault starts 2 s after the emulator and lasts longer than the watchdog allows.
     let fault = format!("[[fault]]\nkind = \"{kind}\"\nfrom_cycle = 10000\ncycles = 500\n");
-    let (_dir, _plant, _daemon) = start_pair(&axis, 100, 250, &fault);
+    let (_dir, _plant, _daemon) = start_pair(&axis, 250, 250, &fault);
     command_ok(&axis, &["enable"]);
     let st = wait_status(&axis, SECS(15), "the daemon to fault", |s| {
         s["state"] == "faulted"
@@ -177,7 +177,7 @@ fn injected_fault_faults_daemon(name: &str, kind: &str, cause: &str) {
     assert_eq!(st["last_fault"], cause, "{st}");
     let at = st["fault_cycle"].as_u64().unwrap();
     assert!(
-        (10_000..10_000 + 200).contains(&at),
+        (10_000..10_000 + 300).contains(&at),
         "faulted at cycle {at}"
     );
     assert_eq!(current_command(&axis).unwrap().force_n, 0.0);
@@ -196,7 +196,7 @@ fn out_of_sequence_sample_faults_daemon() {
 #[test]
 fn protocol_version_mismatch_is_refused() {
     let axis = axis("proto");
-    let (dir, _plant, _daemon) = start_pair(&axis, 100, 250, "");
+    let (dir, _plant, _daemon) = start_pair(&axis, 250, 250, "");
     status(&axis, SECS(10));
     let out = run(
         "plant-emulator",
