@@ -148,12 +148,15 @@ impl Ismc {
     pub fn params(&self) -> &IsmcParams {
         &self.params
     }
+}
 
-    fn derivative(&self, e: f64) -> f64 {
-        let [e1, e2] = self.state.e_prev;
-        match self.params.derivative {
-            Derivative::Backward => (e - e1) / self.params.period_s,
-            Derivative::Bdf2 => (3.0 * e - 4.0 * e1 + e2) / (2.0 * self.params.period_s),
+impl Derivative {
+    /// de/dt at sample k from e(k) and the two errors before it, `[e(k−1), e(k−2)]`.
+    #[inline]
+    pub fn apply(self, e: f64, [e1, e2]: [f64; 2], period_s: f64) -> f64 {
+        match self {
+            Derivative::Backward => (e - e1) / period_s,
+            Derivative::Bdf2 => (3.0 * e - 4.0 * e1 + e2) / (2.0 * period_s),
         }
     }
 }
@@ -169,7 +172,8 @@ impl Law for Ismc {
 
         let u_fb = p.cfb.step(&mut self.state.xc, e);
         self.state.integral += p.period_s * u_fb;
-        let sigma = self.derivative(e) + self.state.integral / p.mass_kg;
+        let sigma =
+            p.derivative.apply(e, self.state.e_prev, p.period_s) + self.state.integral / p.mass_kg;
         self.state.e_prev = [e, self.state.e_prev[0]];
 
         let IsmcGains { kappa, eps } = self.gains;

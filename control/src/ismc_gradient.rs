@@ -104,12 +104,8 @@ impl Direction {
         let e = -m.plant.output(&self.xp, 0.0);
         let u_fb = m.cfb.step(&mut self.xc, e);
         self.integral += m.period_s * u_fb;
-        let [e1, e2] = self.e_prev;
-        let de = match m.derivative {
-            Derivative::Backward => (e - e1) / m.period_s,
-            Derivative::Bdf2 => (3.0 * e - 4.0 * e1 + e2) / (2.0 * m.period_s),
-        };
-        self.e_prev = [e, e1];
+        let de = m.derivative.apply(e, self.e_prev, m.period_s);
+        self.e_prev = [e, self.e_prev[0]];
         let sigma = de + self.integral / m.mass_kg;
         m.plant.advance(&mut self.xp, u_fb + w_of_sigma(sigma));
         e

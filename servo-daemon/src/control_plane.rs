@@ -234,17 +234,14 @@ fn handle_gains(
                 "gains v{version}: kappa {} N, eps {} m/s from cycle {cycle}",
                 g.kappa, g.eps
             );
-            let mut r = answer(
+            answer(
                 true,
                 in_force,
                 &format!(
                     "kappa {} eps {} in force from cycle {cycle}",
                     g.kappa, g.eps
                 ),
-            );
-            // The loop bumps the version with the ack; the telemetry copy may lag a cycle.
-            r.version = r.version.max(version);
-            r
+            )
         }
         Ok((_, _)) => answer(
             false,

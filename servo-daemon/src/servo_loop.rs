@@ -534,6 +534,9 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
                 .store(servo.profile_active(out.command.cycle), Ordering::Relaxed);
         }
         if let (Some((seq, _)), Some((a, cyc))) = (request, ack) {
+            // Before the Release below, so whoever sees the ack sees the version it made.
+            tele.gains_version
+                .store(servo.gains_version(), Ordering::Relaxed);
             shared.ack_cycle.store(cyc, Ordering::Relaxed);
             shared.ack.store(a as u32, Ordering::Relaxed);
             shared.ack_seq.store(seq, Ordering::Release);
@@ -552,8 +555,6 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
         tele.compute.record(done.saturating_sub(woke));
         tele.cycles.store(cycles, Ordering::Relaxed);
         tele.state.store(servo.state() as u32, Ordering::Relaxed);
-        tele.gains_version
-            .store(servo.gains_version(), Ordering::Relaxed);
         let (cause, at) = servo.fault();
         tele.last_fault.store(cause as u32, Ordering::Relaxed);
         tele.fault_cycle.store(at, Ordering::Relaxed);
