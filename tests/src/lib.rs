@@ -37,6 +37,15 @@ pub fn bin(name: &str) -> PathBuf {
 /// builds running beside the tests do not starve the loop.
 pub const RT: &str = "cpu = 1\npriority = 80";
 
+/// Takes this test binary's turn for a stack with SCHED_FIFO threads. Two such stacks at once
+/// on 2 cores keep the CPUs busy at RT priority until the kernel's RT throttling (50 ms of every
+/// second by default) parks them all, which the watchdog rightly takes for missing samples.
+pub fn realtime_turn() -> std::sync::MutexGuard<'static, ()> {
+    static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    // A failed test poisons the lock; the next one still gets its turn.
+    TURN.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A unique axis name for one test (tests run in parallel).
 pub fn axis(test: &str) -> String {
     let mut a = format!("t{}-{test}", std::process::id());
@@ -306,10 +315,10 @@ pub fn command_ok(axis: &str, args: &[&str]) -> String {
         if ok {
             return text;
         }
-        assert!(
-            t0.elapsed() < Duration::from_secs(10),
-            "tuner-client {args:?} refused: {text}"
-        );
+        if t0.elapsed() > Duration::from_secs(10) {
+            let (_, status) = tuner(axis, &["status"]);
+            panic!("tuner-client {args:?} refused: {text}\nstatus: {status}");
+        }
         std::thread::sleep(Duration::from_millis(50));
     }
 }

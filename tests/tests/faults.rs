@@ -36,6 +36,7 @@ fn start_pair(
 
 #[test]
 fn kill_emulator_faults_daemon_within_watchdog_and_reset_recovers() {
+    let _rt = realtime_turn();
     let axis = axis("kill-plant");
     let max_bad = 250; // 50 ms: longer than this VM's stalls (≈ 20 ms seen)
     let rec = record_trace(&axis);
@@ -94,6 +95,7 @@ fn kill_emulator_faults_daemon_within_watchdog_and_reset_recovers() {
 
 #[test]
 fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
+    let _rt = realtime_turn();
     let axis = axis("kill-daemon");
     let timeout_cycles = 100;
     let rec = record_encoder(&axis);
@@ -151,6 +153,7 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
 
 #[test]
 fn second_daemon_for_an_axis_refuses_to_start() {
+    let _rt = realtime_turn();
     let axis = axis("second");
     let (dir, _plant, _daemon) = start_pair(&axis, 250, 250, "");
     status(&axis, SECS(10));
@@ -185,16 +188,19 @@ fn injected_fault_faults_daemon(name: &str, kind: &str, cause: &str) {
 
 #[test]
 fn nan_sample_faults_daemon() {
+    let _rt = realtime_turn();
     injected_fault_faults_daemon("nan", "nan", "non-finite encoder samples");
 }
 
 #[test]
 fn out_of_sequence_sample_faults_daemon() {
+    let _rt = realtime_turn();
     injected_fault_faults_daemon("oos", "sequence", "out-of-sequence encoder samples");
 }
 
 #[test]
 fn protocol_version_mismatch_is_refused() {
+    let _rt = realtime_turn();
     let axis = axis("proto");
     let (dir, _plant, _daemon) = start_pair(&axis, 250, 250, "");
     status(&axis, SECS(10));

@@ -82,6 +82,7 @@ fn five_second_run(
 
 #[test]
 fn realtime_5khz_ismc_run_completes_and_reports_latency() {
+    let _rt = realtime_turn();
     let axis = axis("rt-ismc");
     let st = five_second_run(
         &axis,
@@ -100,6 +101,7 @@ fn realtime_5khz_ismc_run_completes_and_reports_latency() {
 
 #[test]
 fn realtime_10khz_pfvsta_run_completes_and_reports_latency() {
+    let _rt = realtime_turn();
     let axis = axis("rt-pfvsta");
     let st = five_second_run(
         &axis,
@@ -132,6 +134,7 @@ fn loop_tid(pid: u32) -> u32 {
 
 #[test]
 fn loop_thread_makes_only_clock_and_ipc_syscalls() {
+    let _rt = realtime_turn();
     let strace = std::process::Command::new("strace").arg("-V").output();
     assert!(
         strace.is_ok(),

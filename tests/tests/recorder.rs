@@ -19,9 +19,6 @@ fn one_stack() -> std::sync::MutexGuard<'static, ()> {
     STACK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// SCHED_FIFO 80 on core 1, as deployed.
-const RT: &str = "cpu = 1\npriority = 80";
-
 /// A running plant and daemon for `axis`.
 struct Stack {
     plant: Proc,
@@ -209,6 +206,7 @@ fn mcap_python() -> PathBuf {
 
 #[test]
 fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_exactly() {
+    let _rt = realtime_turn();
     let _turn = one_stack();
     let axis = axis("rec-60s");
     let dir = scratch(&axis);
@@ -313,6 +311,7 @@ fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_e
 
 #[test]
 fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid() {
+    let _rt = realtime_turn();
     let _turn = one_stack();
     let axis = axis("rec-kill9");
     let dir = scratch(&axis);
@@ -392,6 +391,7 @@ fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid()
 
 #[test]
 fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace() {
+    let _rt = realtime_turn();
     let _turn = one_stack();
     let axis = axis("rec-rot");
     let dir = scratch(&axis);
