@@ -1,7 +1,7 @@
 //! Gauss-Newton self-tuning of (κ, ε) (seed 000, eq. 24, as corrected in `models/seed000.md`).
 //!
-//! p_{k+1} = p_k − β (PᵀP)⁻¹ Pᵀ e, P = [∂e/∂κ ∂e/∂ε] over the window. The printed (24) has
-//! + and would step uphill. PᵀP is formed in scaled coordinates (each parameter divided by
+//! p_{k+1} = p_k − β (PᵀP)⁻¹ Pᵀ e, P = [∂e/∂κ ∂e/∂ε] over the window. The printed (24)
+//! has a plus sign and would step uphill. PᵀP is formed in scaled coordinates (each parameter divided by
 //! its current size, κ floored at 1 N) because κ ~ 100 N and ε ~ 0.005 m/s differ by 10⁴;
 //! when it is still ill-conditioned (σ never leaves the boundary layer, so only κ/ε
 //! matters and the columns of P are parallel) a Levenberg-Marquardt step is taken instead
@@ -147,48 +147,70 @@ pub fn update(
             condition,
         };
     }
-    let mut step = [
-        (h[1][1] * g[0] - h[0][1] * g[1]) / det,
-        (-h[1][0] * g[0] + h[0][0] * g[1]) / det,
-    ];
-    // The full step, clipped to the trust region, then damped by β: a rejection halves both.
-    let largest = step[0].abs().max(step[1].abs());
-    let clip = if largest > cfg.max_relative_step {
-        cfg.max_relative_step / largest
-    } else {
-        1.0
-    };
-    step = step.map(|x| -beta * clip * x);
-    // A coordinate that leaves the bounds is held on its bound, and the other one takes the
-    // damped 1-D Gauss-Newton step of the linearised error with that held change included,
-    // instead of being clipped with the rest of a step that was aimed elsewhere.
+    // The full step minimises the linearised cost inside a box: the trust region (each gain
+    // by at most `max_relative_step` of its size) intersected with the bounds, both taken on
+    // the undamped step so that β then shortens a step that already fits. A box, not a
+    // scaled-down vector: a direction the error hardly sees (ε while σ is saturated) wants
+    // a huge step, and shrinking the whole vector to fit it would stall the other gain.
     let current = [gains.kappa, gains.eps];
-    let (lo, hi) = (
+    let (lo_b, hi_b) = (
         [cfg.bounds.kappa_min, cfg.bounds.eps_min],
         [cfg.bounds.kappa_max, cfg.bounds.eps_max],
     );
-    for held in 0..2 {
-        let target = current[held] + scale[held] * step[held];
-        if target < lo[held] || target > hi[held] {
-            let free = 1 - held;
-            let d_held = (target.clamp(lo[held], hi[held]) - current[held]) / scale[held];
-            step[held] = d_held;
-            step[free] = if h[free][free] > 0.0 {
-                -beta * (g[free] + h[free][held] * d_held) / h[free][free]
-            } else {
-                0.0
-            };
-        }
-    }
+    let r = cfg.max_relative_step;
+    let lo = [0, 1].map(|i| {
+        ((lo_b[i] - current[i]) / (beta * scale[i]))
+            .max(-r)
+            .min(0.0)
+    });
+    let hi = [0, 1].map(|i| ((hi_b[i] - current[i]) / (beta * scale[i])).min(r).max(0.0));
+    let step = box_minimum(&h, &g, lo, hi);
     let next = cfg.bounds.project(
-        current[0] + scale[0] * step[0],
-        current[1] + scale[1] * step[1],
+        current[0] + beta * scale[0] * step[0],
+        current[1] + beta * scale[1] * step[1],
     );
     Update {
         gains: next,
         kind,
         condition,
     }
+}
+
+/// The minimiser of q(δ) = 2gᵀδ + δᵀHδ (the linearised change of J) over the box lo ≤ δ ≤ hi,
+/// H positive definite. q is convex: the minimum is the free one if it lies inside, else on
+/// an edge, where it is the 1-D minimiser clamped to that edge.
+fn box_minimum(h: &[[f64; 2]; 2], g: &[f64; 2], lo: [f64; 2], hi: [f64; 2]) -> [f64; 2] {
+    let det = h[0][0] * h[1][1] - h[0][1] * h[1][0];
+    let free = [
+        -(h[1][1] * g[0] - h[0][1] * g[1]) / det,
+        -(-h[1][0] * g[0] + h[0][0] * g[1]) / det,
+    ];
+    if (0..2).all(|i| free[i] >= lo[i] && free[i] <= hi[i]) {
+        return free;
+    }
+    let q = |d: [f64; 2]| {
+        2.0 * (g[0] * d[0] + g[1] * d[1])
+            + h[0][0] * d[0] * d[0]
+            + 2.0 * h[0][1] * d[0] * d[1]
+            + h[1][1] * d[1] * d[1]
+    };
+    let mut best = [0.0; 2];
+    for held in 0..2 {
+        let other = 1 - held;
+        for edge in [lo[held], hi[held]] {
+            let mut d = [0.0; 2];
+            d[held] = edge;
+            d[other] = if h[other][other] > 0.0 {
+                (-(g[other] + h[other][held] * edge) / h[other][other]).clamp(lo[other], hi[other])
+            } else {
+                0.0
+            };
+            if q(d) < q(best) {
+                best = d;
+            }
+        }
+    }
+    best
 }
 
 /// Whether the gains just tried became the new best.

@@ -168,6 +168,15 @@ impl<P: Plant> Stage<P> {
         self.k += 1;
     }
 
+    /// Holds the plant for the current period (a brake takes every force; the command delay
+    /// line still shifts, with zero) and moves to the next one.
+    pub fn hold(&mut self) {
+        let n = self.config.extra_delay;
+        self.delay_line.copy_within(0..n, 1);
+        self.delay_line[0] = 0.0;
+        self.k += 1;
+    }
+
     /// Time of the current sample, s.
     pub fn t_s(&self) -> f64 {
         self.config.t0_s + self.k as f64 * self.period_s

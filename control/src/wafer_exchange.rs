@@ -127,7 +127,7 @@ impl WaferExchange {
         let t = model.period_s();
         let sched = self.schedule(t);
         let end = sched.end_k() as usize;
-        let n = end + (self.window_s / t).round() as usize + 1;
+        let n = end + self.window_samples(t);
         let mut stage = self.stage(model);
         let trace = simulate(&mut stage, law, |k| sched.at(k), n);
         Run {
@@ -137,47 +137,13 @@ impl WaferExchange {
         }
     }
 
+    /// Samples in the performance window [0, window_s], both ends included.
+    pub fn window_samples(&self, period_s: f64) -> usize {
+        (self.window_s / period_s).round() as usize + 1
+    }
+
     /// The setpoint of sample k (for callers that drive the loop themselves).
     pub fn setpoint(&self, period_s: f64, k: u64) -> Setpoint {
         self.schedule(period_s).at(k)
     }
-}
-
-/// Self-tuning of an SMC-mode ISMC in simulation: each iteration runs the experiment with
-/// the gains the tuner proposes and feeds it the windowed error and the forward gradients.
-/// The machine-in-the-loop tuner does the same with the daemon's trace instead of a run.
-pub fn tune_in_simulation(
-    model: &StageModelFile,
-    exp: &WaferExchange,
-    spec: crate::any_law::IsmcSpec,
-    iterations: usize,
-    cfg: crate::self_tuning::TunerConfig,
-) -> Result<Vec<crate::self_tuning::Iteration>, crate::lti::LtiError> {
-    use crate::ismc::IsmcGains;
-    use crate::ismc_gradient::{SensitivityModel, gradients_forward};
-    let sm = SensitivityModel::new(model, spec.derivative)?;
-    let mut tuner = crate::self_tuning::SelfTuner::new(cfg);
-    let mut gains = IsmcGains::new(spec.kappa, spec.eps).map_err(|e| crate::lti::LtiError(e.0))?;
-    let mut rows = Vec::with_capacity(iterations);
-    for _ in 0..iterations {
-        let mut law = crate::any_law::IsmcSpec {
-            kappa: gains.kappa,
-            eps: gains.eps,
-            ..spec
-        }
-        .build(model)
-        .map_err(|e| crate::lti::LtiError(e.0))?;
-        let run = exp.run(model, &mut law);
-        let grads = gradients_forward(
-            &sm,
-            &run.trace.sliding,
-            gains,
-            spec.mode,
-            run.window_start..run.window_end,
-        );
-        let row = tuner.observe(gains, run.window_error(), grads);
-        gains = row.next;
-        rows.push(row);
-    }
-    Ok(rows)
 }

@@ -9,6 +9,7 @@
 //! 2. wait for the actuator command of cycle k on the `servo/<axis>/command` blackboard;
 //! 3. apply its force for one period, k += 1, go to 1.
 //!
+//! A command flagged `SAFE` (the loop is not Enabled) goes to [`Hardware::apply_safe`].
 //! Commands for another cycle are ignored. If the command of cycle k has not
 //! arrived `command_timeout_cycles` periods after sample k was published, the plant gets its
 //! safe input (zero force), k advances, and the adapter clocks itself on CLOCK_MONOTONIC at
@@ -19,7 +20,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
-use ipc_types::{ActuatorCommand, EncoderSample, encoder_flags, monotonic_ns};
+use ipc_types::{ActuatorCommand, EncoderSample, command_flags, encoder_flags, monotonic_ns};
 
 /// The physical side: an encoder to read and an actuator to drive, once per period.
 pub trait Hardware {
@@ -27,6 +28,11 @@ pub trait Hardware {
     fn read_position_m(&mut self) -> f64;
     /// Drives `force_n` for the current period and moves on to the next one.
     fn apply_force_n(&mut self, force_n: f64);
+    /// The period when no loop drives the axis: the daemon's safe command `force_n`, or no
+    /// command at all (0). A stage with a brake holds still; without one, the force.
+    fn apply_safe(&mut self, force_n: f64) {
+        self.apply_force_n(force_n);
+    }
 }
 
 /// What to do with a sample about to be published (fault injection; a hardware adapter
@@ -105,18 +111,24 @@ pub fn run<H: Hardware, F: SampleFilter>(
     while !stop.load(Ordering::Relaxed) {
         // The newest command; only the one for this cycle is applied.
         let force = match newest_command() {
-            Some(cmd) if cmd.cycle == k => Some(cmd.force_n),
+            Some(cmd) if cmd.cycle == k => {
+                Some((cmd.force_n, cmd.flags & command_flags::SAFE != 0))
+            }
             _ => None,
         };
         let now = monotonic_ns();
-        if let Some(f) = force {
+        if let Some((f, safe)) = force {
             if zero_force {
                 on_event(Event::CommandsResumed { cycle: k });
                 zero_force = false;
             }
             // A non-finite command never reaches the actuator.
             let f = if f.is_finite() { f } else { 0.0 };
-            hw.apply_force_n(f);
+            if safe {
+                hw.apply_safe(f);
+            } else {
+                hw.apply_force_n(f);
+            }
             c.commands += 1;
             applied = f;
             flags = 0;
@@ -134,7 +146,7 @@ pub fn run<H: Hardware, F: SampleFilter>(
                 c.command_losses += 1;
                 zero_force = true;
             }
-            hw.apply_force_n(0.0);
+            hw.apply_safe(0.0);
             c.zero_force_periods += 1;
             applied = 0.0;
             flags = encoder_flags::NO_COMMAND;

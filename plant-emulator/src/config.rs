@@ -72,6 +72,10 @@ pub struct StageSection {
     /// Extra actuator delay, samples.
     #[serde(default)]
     pub extra_delay: usize,
+    /// A brake holds the stage still whenever no Enabled loop drives it (safe commands, no
+    /// commands): a disabled axis does not drift under `force_disturbance_n`.
+    #[serde(default)]
+    pub brake_when_safe: bool,
 }
 
 /// Command timeout.

@@ -7,8 +7,16 @@ use ipc_types::EncoderSample;
 use crate::adapter::{Hardware, Publish, SampleFilter};
 use crate::config::{Config, FaultKind, FaultSection, StepSection};
 
-/// A stage of one of the papers.
-pub enum EmulatedStage {
+/// A stage of one of the papers, with or without a brake.
+pub struct EmulatedStage {
+    plant: Plant,
+    brake: bool,
+}
+
+/// One of the two stages; built once and stepped in place, so the size difference of
+/// the variants costs nothing.
+#[allow(clippy::large_enum_variant)]
+enum Plant {
     /// Seed 000: the 8th-order wafer stage.
     Wafer(Stage<LinearPlant<8>>),
     /// Seed 002: the linear-motor stage K/(s(s + Tv)).
@@ -16,6 +24,10 @@ pub enum EmulatedStage {
 }
 
 impl EmulatedStage {
+    fn with(plant: Plant, brake: bool) -> Self {
+        Self { plant, brake }
+    }
+
     /// Builds the stage of `config`; returns it with its sample time in s.
     pub fn build(config: &Config) -> Result<(Self, f64), String> {
         let s = &config.file.stage;
@@ -56,7 +68,7 @@ impl EmulatedStage {
                     }
                 }
                 let stage = Stage::new(LinearPlant::new(plant), period, stage_config);
-                Ok((EmulatedStage::Wafer(stage), period))
+                Ok((Self::with(Plant::Wafer(stage), s.brake_when_safe), period))
             }
             "seed002" => {
                 let model = match &config.model_json {
@@ -67,7 +79,10 @@ impl EmulatedStage {
                 let period = 1.0 / config.file.plant.rate_hz.unwrap_or(10_000.0);
                 let plant = model.plant(period).map_err(|e| format!("plant: {e}"))?;
                 let stage = Stage::new(plant, period, stage_config);
-                Ok((EmulatedStage::LinearMotor(stage), period))
+                Ok((
+                    Self::with(Plant::LinearMotor(stage), s.brake_when_safe),
+                    period,
+                ))
             }
             other => Err(format!("plant.model: unknown model {other:?}")),
         }
@@ -76,16 +91,24 @@ impl EmulatedStage {
 
 impl Hardware for EmulatedStage {
     fn read_position_m(&mut self) -> f64 {
-        match self {
-            EmulatedStage::Wafer(s) => s.measure().measured_m,
-            EmulatedStage::LinearMotor(s) => s.measure().measured_m,
+        match &mut self.plant {
+            Plant::Wafer(s) => s.measure().measured_m,
+            Plant::LinearMotor(s) => s.measure().measured_m,
         }
     }
 
     fn apply_force_n(&mut self, force_n: f64) {
-        match self {
-            EmulatedStage::Wafer(s) => s.apply(force_n),
-            EmulatedStage::LinearMotor(s) => s.apply(force_n),
+        match &mut self.plant {
+            Plant::Wafer(s) => s.apply(force_n),
+            Plant::LinearMotor(s) => s.apply(force_n),
+        }
+    }
+
+    fn apply_safe(&mut self, force_n: f64) {
+        match (&mut self.plant, self.brake) {
+            (Plant::Wafer(s), true) => s.hold(),
+            (Plant::LinearMotor(s), true) => s.hold(),
+            (_, false) => self.apply_force_n(force_n),
         }
     }
 }

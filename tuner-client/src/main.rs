@@ -1,16 +1,30 @@
-//! tuner-client: the operator's tool for a servo axis: status, the control-plane commands
-//! and the live gains.
+//! tuner-client: the operator's tool for a servo axis: status, the control-plane commands,
+//! the live gains, and self-tuning of the ISMC gains κ, ε (seed 000, Section 4) on the
+//! machine, in simulation, or from a recording.
 
+mod experiment;
+mod ipc;
+mod live;
+mod offline;
+mod plot;
+mod status;
+mod sweep;
+mod tuning;
+
+use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
 
-use clap::{Parser, Subcommand};
-use ipc_types::{
-    ControlRequest, DurationStats, FaultCause, GainsReply, GainsRequest, PROTOCOL_VERSION,
-    RequestKind, ServoState, StatusSample, get_str, put_str, services,
-};
+use clap::{Args, Parser, Subcommand};
+use control::ismc::{IsmcGains, IsmcMode};
+use control::self_tuning::TunerConfig;
+use control::wafer_exchange::WaferExchange;
+use indicatif::{ProgressBar, ProgressStyle};
+use ipc_types::{GainsRequest, RequestKind, ServoState, get_str};
 
-/// Shows the status of a servo axis and sends it control-plane commands.
+use experiment::{Experiment, LawKnowledge, Simulated};
+use ipc::{Axis, idle};
+
+/// Shows the status of a servo axis, sends it control-plane commands and tunes its gains.
 #[derive(Debug, Parser)]
 #[command(version)]
 struct Cli {
@@ -51,6 +65,80 @@ enum Command {
         #[command(subcommand)]
         op: GainsCommand,
     },
+    /// Self-tune κ, ε by Gauss-Newton: each iteration runs the wafer-exchange move on the
+    /// daemon, takes the error over the performance window from the trace, and pushes the
+    /// update. Leaves the best gains in force.
+    Tune {
+        /// Experiments to run.
+        #[arg(long, default_value_t = 15)]
+        iterations: usize,
+        /// β, the damping of the update (0 < β ≤ 1).
+        #[arg(long, default_value_t = 0.4)]
+        beta: f64,
+        /// Starting gains KAPPA,EPS (the daemon's current ones if absent).
+        #[arg(long)]
+        from: Option<String>,
+        /// Print the iterations as one JSON object.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        setup: Setup,
+    },
+    /// J(κ, ε) over a grid of experiments and the tuning paths of several starting points
+    /// (seed 000, Fig. 5): a PNG contour, CSV and JSON in DIR.
+    Sweep {
+        /// κ grid A:B:N, N.
+        #[arg(long, default_value = "0:150:16")]
+        kappa: String,
+        /// ε grid A:B:N, m/s.
+        #[arg(long, default_value = "0.001:0.02:12")]
+        eps: String,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Starting points KAPPA,EPS of the tuning paths.
+        #[arg(long, num_args = 1.., default_values = ["20,0.015", "140,0.015", "20,0.002", "140,0.002"])]
+        starts: Vec<String>,
+        /// Iterations per path.
+        #[arg(long, default_value_t = 15)]
+        iterations: usize,
+        /// β, the damping of the update.
+        #[arg(long, default_value_t = 0.4)]
+        beta: f64,
+        #[command(flatten)]
+        setup: Setup,
+    },
+    /// The updates the live tuner computed from the experiments in a recording (the same
+    /// cutting of the trace, the same model, the same tuner state from the first one on).
+    Offline {
+        /// Recordings (rotated parts in order).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// β, as given to `tune`.
+        #[arg(long, default_value_t = 0.4)]
+        beta: f64,
+        /// The daemon's config (else the one stored in the recording, else the shipped model).
+        #[arg(long)]
+        daemon_config: Option<PathBuf>,
+        /// Print the iterations as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Where the experiments run and what the tuner knows of the law.
+#[derive(Debug, Args)]
+struct Setup {
+    /// Run the experiments in the in-process simulation instead of on the daemon.
+    #[arg(long)]
+    simulate: bool,
+    /// The daemon's config, for its law and model file (else the shipped seed-000 model
+    /// and the default ISMC).
+    #[arg(long)]
+    daemon_config: Option<PathBuf>,
+    /// The daemon's move profile for the experiment (its `default` if absent).
+    #[arg(long)]
+    profile: Option<String>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -85,65 +173,87 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: &Cli) -> Result<(), String> {
-    ipc_types::validate_axis(&cli.axis).map_err(|e| format!("--axis: {e}"))?;
-    let node = services::node(&format!("tuner-client.{}", cli.axis)).map_err(|e| e.to_string())?;
     let (kind, target, profile) = match &cli.command {
-        Command::Status { json } => return status(&node, &cli.axis, *json),
+        Command::Status { json } => {
+            let axis = Axis::connect(&cli.axis)?;
+            status::print(&cli.axis, &axis.status()?, *json);
+            return Ok(());
+        }
         Command::Enable => (RequestKind::Enable, 0.0, None),
         Command::Disable => (RequestKind::Disable, 0.0, None),
         Command::Reset => (RequestKind::ResetFault, 0.0, None),
         Command::Shutdown => (RequestKind::Shutdown, 0.0, None),
         Command::Move { to, profile } => (RequestKind::Move, *to, profile.as_deref()),
-        Command::Gains { op } => return gains(&node, &cli.axis, op),
-    };
-    let mut req = ControlRequest::new(kind);
-    req.timestamp_ns = ipc_types::monotonic_ns();
-    req.target_m = target;
-    if let Some(p) = profile {
-        if p.len() > 31 {
-            return Err(format!("--profile: name too long: {p:?}"));
+        Command::Gains { op } => return gains(&Axis::connect(&cli.axis)?, op),
+        Command::Tune {
+            iterations,
+            beta,
+            from,
+            json,
+            setup,
+        } => return tune(&cli.axis, *iterations, *beta, from.as_deref(), *json, setup),
+        Command::Sweep {
+            kappa,
+            eps,
+            out,
+            starts,
+            iterations,
+            beta,
+            setup,
+        } => {
+            let sweep = sweep::Sweep {
+                kappas: sweep::parse_range(kappa).map_err(|e| format!("--kappa {e}"))?,
+                epss: sweep::parse_range(eps).map_err(|e| format!("--eps {e}"))?,
+                starts: starts
+                    .iter()
+                    .map(|s| sweep::parse_gains(s).map_err(|e| format!("--starts {e}")))
+                    .collect::<Result<_, _>>()?,
+                iterations: *iterations,
+                cfg: tuner_config(*beta)?,
+            };
+            let (mut exp, knowledge, where_) = experiments(&cli.axis, setup)?;
+            return sweep::run(exp.as_mut(), &knowledge, &sweep, &where_, out);
         }
-        put_str(&mut req.profile, p);
-    }
-    let r = request(&node, &cli.axis, req)?;
-    let msg = get_str(&r.message);
-    if r.accepted == 1 {
-        println!("{msg}");
-        Ok(())
-    } else {
-        Err(msg.to_string())
-    }
+        Command::Offline {
+            files,
+            beta,
+            daemon_config,
+            json,
+        } => {
+            let knowledge = daemon_config.as_deref().map(knowledge_from).transpose()?;
+            let rows = offline::offline(
+                files,
+                knowledge,
+                &WaferExchange::default(),
+                tuner_config(*beta)?,
+            )?;
+            if *json {
+                println!("{}", serde_json::json!({ "iterations": rows }));
+            } else {
+                tuning::print_table(&rows);
+            }
+            return Ok(());
+        }
+    };
+    let axis = Axis::connect(&cli.axis)?;
+    println!("{}", axis.command(kind, target, profile, &mut idle)?);
+    Ok(())
 }
 
-type Node = iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>;
-
-fn request(
-    node: &Node,
-    axis: &str,
-    req: ControlRequest,
-) -> Result<ipc_types::ControlReply, String> {
-    let client =
-        services::control_client(node, axis, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
-    call(&client, req, axis)
-}
-
-fn gains(node: &Node, axis: &str, op: &GainsCommand) -> Result<(), String> {
-    let client = services::gains_client(node, axis, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
+fn gains(axis: &Axis, op: &GainsCommand) -> Result<(), String> {
     let req = match op {
         GainsCommand::Get { .. } => GainsRequest::get(),
         GainsCommand::Set { kappa, eps } => GainsRequest::set(*kappa, *eps),
     };
-    let r: GainsReply = call(&client, req, axis)?;
-    if r.accepted != 1 {
-        return Err(get_str(&r.message).to_string());
-    }
+    let r = axis.gains(req, &mut idle)?;
+    let name = &axis.name;
     match op {
         GainsCommand::Get { json: true } => println!(
             "{}",
-            serde_json::json!({"axis": axis, "kappa": r.kappa, "eps": r.eps, "version": r.version, "effective_cycle": r.effective_cycle})
+            serde_json::json!({"axis": name, "kappa": r.kappa, "eps": r.eps, "version": r.version, "effective_cycle": r.effective_cycle})
         ),
         GainsCommand::Get { json: false } => println!(
-            "axis {axis}: kappa {} N  eps {} m/s  version {}  since cycle {}",
+            "axis {name}: kappa {} N  eps {} m/s  version {}  since cycle {}",
             r.kappa, r.eps, r.version, r.effective_cycle
         ),
         GainsCommand::Set { .. } => println!("gains v{}: {}", r.version, get_str(&r.message)),
@@ -151,149 +261,136 @@ fn gains(node: &Node, axis: &str, op: &GainsCommand) -> Result<(), String> {
     Ok(())
 }
 
-/// Sends one request and waits up to 5 s for the reply.
-fn call<Req, Rep>(
-    client: &iceoryx2::port::client::Client<iceoryx2::prelude::ipc::Service, Req, (), Rep, ()>,
-    req: Req,
-    axis: &str,
-) -> Result<Rep, String>
-where
-    Req: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend,
-    Rep: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend,
-{
-    let pending = client
-        .send_copy(req)
-        .map_err(|e| format!("cannot send the request: {e:?}"))?;
-    let t0 = Instant::now();
-    loop {
-        match pending.receive() {
-            Ok(Some(r)) => return Ok(*r.payload()),
-            Ok(None) => {}
-            Err(e) => return Err(format!("no reply: {e:?}")),
-        }
-        if t0.elapsed() > Duration::from_secs(5) {
-            return Err(format!(
-                "no reply from the servo-daemon of axis {axis} within 5 s"
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(1));
+fn tuner_config(beta: f64) -> Result<TunerConfig, String> {
+    if !(beta > 0.0 && beta <= 1.0) {
+        return Err(format!("--beta must be in (0, 1], got {beta}"));
     }
+    Ok(TunerConfig {
+        beta,
+        ..TunerConfig::default()
+    })
 }
 
-fn status(node: &Node, axis: &str, json: bool) -> Result<(), String> {
-    // Refuse early and clearly when no daemon serves the axis.
-    services::control_client(node, axis, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
-    let sub =
-        services::status_subscriber(node, axis, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
-    let t0 = Instant::now();
-    let s = loop {
-        if let Ok(Some(s)) = sub.receive() {
-            break *s.payload();
+fn knowledge_from(path: &std::path::Path) -> Result<LawKnowledge, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    LawKnowledge::from_daemon_config(&text, path.parent().unwrap_or(std::path::Path::new(".")))
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// The experiments of `setup`: simulated, or on the daemon of `axis` (which must be
+/// Enabled and run an ISMC), with what the tuner knows of the law and a word for where.
+fn experiments(
+    axis: &str,
+    setup: &Setup,
+) -> Result<(Box<dyn Experiment>, LawKnowledge, String), String> {
+    let mut knowledge = match &setup.daemon_config {
+        Some(p) => knowledge_from(p)?,
+        None => LawKnowledge::shipped(),
+    };
+    let exp = WaferExchange::default();
+    if setup.simulate {
+        let sim = Simulated {
+            knowledge: knowledge.clone(),
+            exp,
+        };
+        return Ok((Box::new(sim), knowledge, "simulation".into()));
+    }
+    let axis = Axis::connect(axis)?;
+    let st = axis.status()?;
+    let law = get_str(&st.law).to_string();
+    // The mode is the daemon's, whatever the config file given says.
+    let mode = law
+        .strip_prefix("ismc-")
+        .and_then(|m| serde_json::from_value::<IsmcMode>(serde_json::json!(m)).ok())
+        .ok_or_else(|| {
+            format!(
+                "axis {}: the daemon runs {law}: only ISMC has gains to tune",
+                axis.name
+            )
+        })?;
+    knowledge.spec.mode = mode;
+    if ServoState::from_u32(st.state) != ServoState::Enabled {
+        return Err(format!(
+            "axis {} is {}: enable it first (tuner-client enable)",
+            axis.name,
+            ServoState::from_u32(st.state).name()
+        ));
+    }
+    let clock = if st.clock == 1 {
+        "lockstep"
+    } else {
+        "realtime"
+    };
+    let live = live::Live::new(axis, st.rate_hz, exp, setup.profile.clone())?;
+    Ok((Box::new(live), knowledge, format!("{clock} over IPC")))
+}
+
+fn tune(
+    axis_name: &str,
+    iterations: usize,
+    beta: f64,
+    from: Option<&str>,
+    json: bool,
+    setup: &Setup,
+) -> Result<(), String> {
+    let cfg = tuner_config(beta)?;
+    let start = match from {
+        Some(s) => sweep::parse_gains(s).map_err(|e| format!("--from {e}"))?,
+        None if setup.simulate => IsmcGains::new(40.0, 0.02).map_err(|e| e.0)?,
+        None => {
+            let r = Axis::connect(axis_name)?.gains(GainsRequest::get(), &mut idle)?;
+            IsmcGains::new(r.kappa, r.eps).map_err(|e| e.0)?
         }
-        if t0.elapsed() > Duration::from_secs(3) {
-            return Err(format!(
-                "no status from the servo-daemon of axis {axis} within 3 s"
+    };
+    let (mut exp, knowledge, where_) = experiments(axis_name, setup)?;
+    let pb = ProgressBar::new(iterations as u64);
+    pb.set_style(
+        ProgressStyle::with_template("tuning [{bar:40}] {pos}/{len} {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let rows = tuning::tune(
+        exp.as_mut(),
+        tuning::Tuning::new(&knowledge, cfg)?,
+        start,
+        iterations,
+        |r| {
+            pb.set_message(format!(
+                "κ {:.2} ε {:.5} J {:.4e}",
+                r.it.tried.kappa, r.it.tried.eps, r.it.cost
             ));
-        }
-        std::thread::sleep(Duration::from_millis(5));
+            pb.inc(1);
+        },
+    )?;
+    pb.finish_and_clear();
+    let best = tuning::best(&rows).ok_or("no experiment was accepted")?;
+    let left = if setup.simulate {
+        None
+    } else {
+        let b = best.it.tried;
+        Some(Axis::connect(axis_name)?.gains(GainsRequest::set(b.kappa, b.eps), &mut idle)?)
     };
     if json {
-        println!("{}", to_json(axis, &s));
+        println!(
+            "{}",
+            serde_json::json!({
+                "axis": axis_name,
+                "experiments": where_,
+                "config": cfg,
+                "iterations": rows,
+                "best": {"kappa": best.it.tried.kappa, "eps": best.it.tried.eps, "cost": best.it.cost},
+                "left_in_force_version": left.map(|r| r.version),
+            })
+        );
     } else {
-        print_status(axis, &s);
+        println!("self-tuning of axis {axis_name}, {where_}, β = {beta}:");
+        tuning::print_table(&rows);
+        if let Some(r) = left {
+            println!(
+                "left in force: gains version {} from cycle {}",
+                r.version, r.effective_cycle
+            );
+        }
     }
     Ok(())
-}
-
-fn stats_json(d: &DurationStats) -> serde_json::Value {
-    serde_json::json!({
-        "count": d.count, "min_us": d.min_ns as f64 / 1e3, "mean_us": d.mean_ns as f64 / 1e3,
-        "p50_us": d.p50_ns as f64 / 1e3, "p99_us": d.p99_ns as f64 / 1e3,
-        "p999_us": d.p999_ns as f64 / 1e3, "max_us": d.max_ns as f64 / 1e3,
-    })
-}
-
-fn to_json(axis: &str, s: &StatusSample) -> serde_json::Value {
-    serde_json::json!({
-        "axis": axis,
-        "protocol": s.protocol,
-        "state": ServoState::from_u32(s.state).name(),
-        "cycle": s.cycle,
-        "cycles": s.cycles,
-        "law": get_str(&s.law),
-        "rate_hz": s.rate_hz,
-        "clock": if s.clock == 1 { "lockstep" } else { "realtime" },
-        "realtime_ok": s.realtime_ok == 1,
-        "gains_version": s.gains_version,
-        "fault_active": s.fault_active == 1,
-        "last_fault": FaultCause::from_u32(s.last_fault).name(),
-        "fault_cycle": s.fault_cycle,
-        "fault_detail": get_str(&s.fault_detail),
-        "latency": stats_json(&s.latency),
-        "compute": stats_json(&s.compute),
-        "overruns": s.overruns,
-        "missed_samples": s.missed_samples,
-        "late_samples": s.late_samples,
-        "out_of_sequence": s.out_of_sequence,
-        "non_finite": s.non_finite,
-        "stale_setpoints": s.stale_setpoints,
-        "loop_allocations": s.loop_allocations,
-        "position_m": s.position_m,
-        "error_m": s.error_m,
-        "command_n": s.command_n,
-    })
-}
-
-fn print_status(axis: &str, s: &StatusSample) {
-    let us = |ns: u64| ns as f64 / 1e3;
-    let line = |name: &str, d: &DurationStats| {
-        println!(
-            "{name:<10} min {:.1} µs  mean {:.1}  p99 {:.1}  p99.9 {:.1}  max {:.1}  ({} samples)",
-            us(d.min_ns),
-            us(d.mean_ns),
-            us(d.p99_ns),
-            us(d.p999_ns),
-            us(d.max_ns),
-            d.count
-        )
-    };
-    println!(
-        "axis {axis}: {}  cycle {}  law {}  {:.0} Hz {}  rt {}",
-        ServoState::from_u32(s.state).name(),
-        s.cycle,
-        get_str(&s.law),
-        s.rate_hz,
-        if s.clock == 1 { "lockstep" } else { "realtime" },
-        if s.realtime_ok == 1 {
-            "ok"
-        } else {
-            "NOT granted"
-        }
-    );
-    line("wake-up", &s.latency);
-    line("compute", &s.compute);
-    println!(
-        "overruns {}  missed {}  late {}  out-of-sequence {}  non-finite {}  loop allocations {}",
-        s.overruns,
-        s.missed_samples,
-        s.late_samples,
-        s.out_of_sequence,
-        s.non_finite,
-        s.loop_allocations
-    );
-    println!(
-        "position {:.9} m  error {:.3e} m  command {:.3} N  gains v{}",
-        s.position_m, s.error_m, s.command_n, s.gains_version
-    );
-    if s.last_fault != 0 {
-        println!(
-            "fault: {}{}",
-            get_str(&s.fault_detail),
-            if s.fault_active == 1 {
-                " (active: reset to clear)"
-            } else {
-                " (cleared)"
-            }
-        );
-    }
 }

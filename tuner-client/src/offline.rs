@@ -1,0 +1,143 @@
+//! Tuning from a recording: the trace and gains streams of an MCAP file, cut into the
+//! experiments of a tuning session exactly as the live tuner cut them, and put through the
+//! same update, so the result is the one the live tuner computed from the same samples.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use control::ismc::IsmcGains;
+use control::self_tuning::TunerConfig;
+use control::wafer_exchange::WaferExchange;
+use ipc_types::TraceSample;
+use recorder::codec::{Sample, Stream};
+use recorder::read::{End, Item, load, scan};
+
+use crate::experiment::{CutError, LawKnowledge, cut};
+use crate::tuning::{Row, Tuning};
+
+/// What a recording holds for the tuner.
+struct Recording {
+    trace: Vec<TraceSample>,
+    gains: BTreeMap<u64, IsmcGains>,
+    rate_hz: Option<f64>,
+    law: Option<String>,
+    daemon_config: Option<(String, String)>,
+}
+
+fn read(path: &Path) -> Result<Recording, String> {
+    let buf = load(path)?;
+    let mut rec = Recording {
+        trace: Vec::new(),
+        gains: BTreeMap::new(),
+        rate_hz: None,
+        law: None,
+        daemon_config: None,
+    };
+    let report = scan(&buf, |item| {
+        match item {
+            Item::Message { channel, data, .. } => match channel.stream.and_then(|s| {
+                (s != Stream::Events)
+                    .then(|| Sample::read(s, data))
+                    .flatten()
+            }) {
+                Some(Sample::Trace(t)) => rec.trace.push(t),
+                Some(Sample::Gains(g)) if g.accepted == 1 => {
+                    rec.gains.insert(
+                        g.version,
+                        IsmcGains {
+                            kappa: g.kappa,
+                            eps: g.eps,
+                        },
+                    );
+                }
+                _ => {}
+            },
+            Item::Metadata(m) if m.name == "daemon" => {
+                rec.rate_hz = m.metadata.get("rate_hz").and_then(|r| r.parse().ok());
+                rec.law = m.metadata.get("law").cloned();
+            }
+            Item::Metadata(m) if m.name == "daemon.config" => {
+                if let (Some(p), Some(t)) = (m.metadata.get("path"), m.metadata.get("toml")) {
+                    rec.daemon_config = Some((p.clone(), t.clone()));
+                }
+            }
+            _ => {}
+        }
+        true
+    })
+    .map_err(|e| format!("{}: {e}", path.display()))?;
+    if let End::Truncated { offset, reason } = report.end {
+        eprintln!(
+            "tuner-client: {}: cut off at byte {offset} ({reason}); using what came before",
+            path.display()
+        );
+    }
+    Ok(rec)
+}
+
+/// The updates of every tuning experiment in `files` (read in order), with `knowledge`
+/// if given, else the daemon config stored in the recording, else the shipped model.
+pub fn offline(
+    files: &[std::path::PathBuf],
+    knowledge: Option<LawKnowledge>,
+    exp: &WaferExchange,
+    cfg: TunerConfig,
+) -> Result<Vec<Row>, String> {
+    let mut recs = files
+        .iter()
+        .map(|f| read(f))
+        .collect::<Result<Vec<_>, _>>()?;
+    let first = recs.first_mut().ok_or("no recording given")?;
+    if let Some(law) = first.law.as_deref().filter(|l| !l.starts_with("ismc")) {
+        return Err(format!(
+            "the recorded daemon ran {law}: only ISMC has gains to tune"
+        ));
+    }
+    let rate_hz = first
+        .rate_hz
+        .ok_or("the recording has no daemon metadata (its rate): was the daemon running?")?;
+    let knowledge = match (knowledge, &first.daemon_config) {
+        (Some(k), _) => k,
+        (None, Some((path, text))) => {
+            let dir = Path::new(path).parent().unwrap_or(Path::new("."));
+            LawKnowledge::from_daemon_config(text, dir)?
+        }
+        (None, None) => LawKnowledge::shipped(),
+    };
+    let mut trace = Vec::new();
+    let mut gains = BTreeMap::new();
+    for r in recs {
+        trace.extend(r.trace);
+        gains.extend(r.gains);
+    }
+    let window_len = exp.window_samples(1.0 / rate_hz);
+    let mut tuning = Tuning::new(&knowledge, cfg)?;
+    let mut rows = Vec::new();
+    // Every stretch of one gains version is a candidate experiment.
+    for seg in trace.chunk_by(|a, b| a.gains_version == b.gains_version) {
+        let v = seg[0].gains_version;
+        let Some(&g) = gains.get(&v) else {
+            eprintln!(
+                "tuner-client: gains version {v}: not in the recording's gains stream; skipped"
+            );
+            continue;
+        };
+        match cut(seg, g, v, window_len) {
+            Ok(m) => rows.push(tuning.observe(&m)),
+            Err(CutError::Incomplete(why)) => {
+                eprintln!(
+                    "tuner-client: gains version {v} (from cycle {}): not an experiment: {why}",
+                    seg[0].cycle
+                );
+            }
+            Err(e) => eprintln!(
+                "tuner-client: gains version {v} (from cycle {}): skipped: {e}",
+                seg[0].cycle
+            ),
+        }
+    }
+    if rows.is_empty() {
+        return Err("no tuning experiment in the recording (a gains change followed by a move and its window)".into());
+    }
+    Ok(rows)
+}

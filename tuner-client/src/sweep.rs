@@ -1,0 +1,222 @@
+//! Fig. 5 from experiments: J over a (κ, ε) grid, the tuning paths of several starting
+//! points, written as CSV, JSON and a PNG contour into one folder.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use control::ismc::IsmcGains;
+use control::self_tuning::TunerConfig;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::experiment::{Experiment, LawKnowledge};
+use crate::plot::{Grid, fig5};
+use crate::tuning::{Row, Tuning, best, tune};
+
+/// `A:B:N`: N values from A to B, evenly spaced.
+pub fn parse_range(s: &str) -> Result<Vec<f64>, String> {
+    let parts: Vec<&str> = s.split(':').collect();
+    let bad = || format!("{s:?}: expected A:B:N, e.g. 0:150:31");
+    let [a, b, n] = parts[..] else {
+        return Err(bad());
+    };
+    let (a, b): (f64, f64) = (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?);
+    let n: usize = n.parse().map_err(|_| bad())?;
+    if !(a.is_finite() && b.is_finite() && a < b && n >= 2) {
+        return Err(format!("{s:?}: need finite A < B and N ≥ 2"));
+    }
+    Ok((0..n)
+        .map(|i| a + (b - a) * i as f64 / (n - 1) as f64)
+        .collect())
+}
+
+/// `K,E`: one pair of gains.
+pub fn parse_gains(s: &str) -> Result<IsmcGains, String> {
+    let (k, e) = s
+        .split_once(',')
+        .ok_or_else(|| format!("{s:?}: expected KAPPA,EPS, e.g. 20,0.015"))?;
+    let k: f64 = k
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?}: κ is not a number"))?;
+    let e: f64 = e
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?}: ε is not a number"))?;
+    IsmcGains::new(k, e).map_err(|e| format!("{s:?}: {}", e.0))
+}
+
+/// What to sweep.
+pub struct Sweep {
+    /// κ values.
+    pub kappas: Vec<f64>,
+    /// ε values.
+    pub epss: Vec<f64>,
+    /// Starting points of the tuning paths.
+    pub starts: Vec<IsmcGains>,
+    /// Iterations per path.
+    pub iterations: usize,
+    /// The tuner's settings.
+    pub cfg: TunerConfig,
+}
+
+fn bar(len: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len as u64);
+    pb.set_style(
+        ProgressStyle::with_template("{prefix:>8} [{bar:40}] {pos}/{len} {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+/// Runs the grid and the paths on `exp`, writes `dir`/sweep.csv, paths.csv, sweep.json and
+/// sweep.png, and prints a summary.
+pub fn run(
+    exp: &mut dyn Experiment,
+    knowledge: &LawKnowledge,
+    sweep: &Sweep,
+    where_: &str,
+    dir: &Path,
+) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let pb = bar(sweep.kappas.len() * sweep.epss.len(), "grid");
+    let mut cost = vec![vec![f64::NAN; sweep.epss.len()]; sweep.kappas.len()];
+    let mut csv = String::from("kappa_n,eps_mps,cost_m2\n");
+    for (i, &k) in sweep.kappas.iter().enumerate() {
+        for (j, &e) in sweep.epss.iter().enumerate() {
+            let gains = IsmcGains::new(k, e).map_err(|e| e.0)?;
+            let m = exp.run(gains)?;
+            cost[i][j] = m.window_error().iter().map(|x| x * x).sum();
+            let _ = writeln!(csv, "{k},{e},{:e}", cost[i][j]);
+            pb.set_message(format!("κ {k:.1} ε {e:.4} J {:.3e}", cost[i][j]));
+            pb.inc(1);
+        }
+    }
+    pb.finish_and_clear();
+    let mut paths: Vec<Vec<Row>> = Vec::new();
+    let pb = bar(sweep.starts.len() * sweep.iterations, "paths");
+    for &start in &sweep.starts {
+        let rows = tune(
+            exp,
+            Tuning::new(knowledge, sweep.cfg)?,
+            start,
+            sweep.iterations,
+            |r| {
+                pb.set_message(format!(
+                    "κ {:.1} ε {:.4} J {:.3e}",
+                    r.it.tried.kappa, r.it.tried.eps, r.it.cost
+                ));
+                pb.inc(1);
+            },
+        )?;
+        paths.push(rows);
+    }
+    pb.finish_and_clear();
+
+    let mut paths_csv =
+        String::from("path,k,kappa_n,eps_mps,cost_m2,verdict,next_kappa_n,next_eps_mps\n");
+    for (p, rows) in paths.iter().enumerate() {
+        for r in rows {
+            let _ = writeln!(
+                paths_csv,
+                "{p},{},{},{},{:e},{:?},{},{}",
+                r.it.k,
+                r.it.tried.kappa,
+                r.it.tried.eps,
+                r.it.cost,
+                r.it.verdict,
+                r.it.next.kappa,
+                r.it.next.eps
+            );
+        }
+    }
+    let (bi, bj) = argmin(&cost);
+    let limit = control::ismc_stability::boundary_layer_gain_limit(
+        &knowledge.model.plant(),
+        &knowledge.model.controller(),
+        knowledge.model.mass_kg(),
+        knowledge.spec.derivative,
+        1e9,
+    )
+    .map_err(|e| e.0)?
+    .map(|l| l.max_kappa_over_eps);
+    let summary = serde_json::json!({
+        "experiments": where_,
+        "grid_min": {"kappa": sweep.kappas[bi], "eps": sweep.epss[bj], "cost": cost[bi][bj]},
+        "kappa_over_eps_limit": limit,
+        "paths": paths.iter().map(|p| {
+            let b = best(p);
+            serde_json::json!({
+                "start": {"kappa": p[0].it.tried.kappa, "eps": p[0].it.tried.eps},
+                "end": b.map(|b| serde_json::json!({"kappa": b.it.tried.kappa, "eps": b.it.tried.eps, "cost": b.it.cost})),
+                "iterations": p,
+            })
+        }).collect::<Vec<_>>(),
+        "config": sweep.cfg,
+    });
+    let write = |name: &str, text: &str| {
+        std::fs::write(dir.join(name), text)
+            .map_err(|e| format!("{}: {e}", dir.join(name).display()))
+    };
+    write("sweep.csv", &csv)?;
+    write("paths.csv", &paths_csv)?;
+    write("sweep.json", &format!("{summary:#}\n"))?;
+    fig5(
+        &Grid {
+            kappas: &sweep.kappas,
+            epss: &sweep.epss,
+            cost: &cost,
+        },
+        &paths,
+        limit,
+        &format!("J(κ, ε), {where_} (blue low, red high); × start, ○ best, -- κ/ε limit"),
+        &dir.join("sweep.png"),
+    )
+    .map_err(|e| format!("sweep.png: {e}"))?;
+
+    println!(
+        "J(κ, ε) over κ ∈ [{}, {}] N, ε ∈ [{}, {}] m/s ({} × {} experiments, {where_})",
+        sweep.kappas[0],
+        sweep.kappas[sweep.kappas.len() - 1],
+        sweep.epss[0],
+        sweep.epss[sweep.epss.len() - 1],
+        sweep.kappas.len(),
+        sweep.epss.len()
+    );
+    println!(
+        "least cost on the grid: J = {:.4e} m² at κ = {}, ε = {:.5}",
+        cost[bi][bj], sweep.kappas[bi], sweep.epss[bj]
+    );
+    for p in &paths {
+        if let Some(b) = best(p) {
+            println!(
+                "path from κ = {}, ε = {}: best κ = {:.2}, ε = {:.5}, J = {:.4e} after {} iterations",
+                p[0].it.tried.kappa,
+                p[0].it.tried.eps,
+                b.it.tried.kappa,
+                b.it.tried.eps,
+                b.it.cost,
+                p.len()
+            );
+        }
+    }
+    println!("paper (Fig. 5): minima around κ ≈ 115 N, ε ≈ 0.0045 m/s");
+    println!(
+        "wrote {}/sweep.png, sweep.csv, paths.csv, sweep.json",
+        dir.display()
+    );
+    Ok(())
+}
+
+fn argmin(cost: &[Vec<f64>]) -> (usize, usize) {
+    let mut at = (0, 0);
+    for (i, row) in cost.iter().enumerate() {
+        for (j, &c) in row.iter().enumerate() {
+            if c < cost[at.0][at.1] || cost[at.0][at.1].is_nan() {
+                at = (i, j);
+            }
+        }
+    }
+    at
+}
