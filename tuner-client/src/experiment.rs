@@ -148,6 +148,21 @@ impl LawKnowledge {
         }
     }
 
+    /// The κ/ε above which the loop inside the boundary layer is unstable (chatters), from
+    /// the models (`control::ismc_stability`); `None` if no boundary-layer gain is stable.
+    pub fn kappa_over_eps_limit(&self) -> Result<Option<f64>, String> {
+        let m = &self.model;
+        Ok(control::ismc_stability::boundary_layer_gain_limit(
+            &m.plant(),
+            &m.controller(),
+            m.mass_kg(),
+            self.spec.derivative,
+            1e9,
+        )
+        .map_err(|e| e.0)?
+        .map(|l| l.max_kappa_over_eps))
+    }
+
     /// From the text of a servo-daemon config (its `[law]` and `[model]`); `dir` resolves
     /// a relative model file.
     pub fn from_daemon_config(text: &str, dir: &std::path::Path) -> Result<Self, String> {
@@ -208,5 +223,94 @@ impl Experiment for Simulated {
             e: run.trace.e_m,
             window: run.window_start..run.window_end,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The simulated run as the daemon would have traced it, gains version 7 from cycle 1000.
+    fn traced(exp: &WaferExchange, gains: IsmcGains) -> (Measured, Vec<TraceSample>) {
+        let mut sim = Simulated {
+            knowledge: LawKnowledge::shipped(),
+            exp: *exp,
+        };
+        let m = sim.run(gains).unwrap();
+        let run = exp.run(
+            &sim.knowledge.model,
+            &mut IsmcSpec {
+                kappa: gains.kappa,
+                eps: gains.eps,
+                ..sim.knowledge.spec
+            }
+            .build(&sim.knowledge.model)
+            .unwrap(),
+        );
+        let start = exp.schedule(sim.knowledge.model.period_s()).start_k;
+        let t = &run.trace;
+        let samples = (0..t.e_m.len())
+            .map(|k| TraceSample {
+                cycle: 1000 + k as u64,
+                timestamp_ns: 0,
+                r_m: t.r_m[k],
+                v_mps: t.v_mps[k],
+                a_mps2: t.a_mps2[k],
+                y_m: t.y_meas_m[k],
+                e_m: t.e_m[k],
+                sliding: t.sliding[k],
+                u_ff_n: t.u_ff_n[k],
+                u_fb_n: t.u_fb_n[k],
+                u_sw_n: t.u_sw_n[k],
+                u_n: t.u_n[k],
+                gains_version: 7,
+                profile_start_cycle: if (k as u64) < start { 40 } else { 1000 + start },
+                state: ipc_types::ServoState::Enabled as u32,
+                flags: 0,
+            })
+            .collect();
+        (m, samples)
+    }
+
+    #[test]
+    fn cutting_the_trace_finds_the_window_the_simulation_defines() {
+        let exp = WaferExchange::default();
+        let gains = IsmcGains::new(100.0, 0.005).unwrap();
+        let (sim, samples) = traced(&exp, gains);
+        let cut = cut(&samples, gains, 7, exp.window_samples(2e-4)).unwrap();
+        assert_eq!(cut.window, sim.window);
+        assert_eq!(cut.sigma, sim.sigma);
+        assert_eq!(cut.window_error(), sim.window_error());
+        assert_eq!((cut.version, cut.first_cycle), (7, 1000));
+    }
+
+    #[test]
+    fn a_gap_a_foreign_version_or_a_short_trace_is_told_apart() {
+        let exp = WaferExchange::default();
+        let gains = IsmcGains::new(100.0, 0.005).unwrap();
+        let (_, samples) = traced(&exp, gains);
+        let n = exp.window_samples(2e-4);
+        let mut gap = samples.clone();
+        gap.remove(3000);
+        assert!(matches!(cut(&gap, gains, 7, n), Err(CutError::Gap(_))));
+        let mut foreign = samples.clone();
+        foreign[3000].gains_version = 8;
+        assert!(matches!(
+            cut(&foreign, gains, 7, n),
+            Err(CutError::Invalid(_))
+        ));
+        let short = &samples[..samples.len() - 1];
+        assert_eq!(
+            cut(short, gains, 7, n),
+            Err(CutError::Incomplete(
+                "the trace ends inside the performance window"
+            ))
+        );
+        assert_eq!(
+            cut(&samples[..100], gains, 7, n),
+            Err(CutError::Incomplete(
+                "no move started after the gains took effect"
+            ))
+        );
     }
 }

@@ -16,7 +16,6 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use control::ismc::{IsmcGains, IsmcMode};
-use control::self_tuning::TunerConfig;
 use control::wafer_exchange::WaferExchange;
 use indicatif::{ProgressBar, ProgressStyle};
 use ipc_types::{GainsRequest, RequestKind, ServoState, get_str};
@@ -209,7 +208,7 @@ fn run(cli: &Cli) -> Result<(), String> {
                     .map(|s| sweep::parse_gains(s).map_err(|e| format!("--starts {e}")))
                     .collect::<Result<_, _>>()?,
                 iterations: *iterations,
-                cfg: tuner_config(*beta)?,
+                beta: *beta,
             };
             let (mut exp, knowledge, where_) = experiments(&cli.axis, setup)?;
             return sweep::run(exp.as_mut(), &knowledge, &sweep, &where_, out);
@@ -221,12 +220,7 @@ fn run(cli: &Cli) -> Result<(), String> {
             json,
         } => {
             let knowledge = daemon_config.as_deref().map(knowledge_from).transpose()?;
-            let rows = offline::offline(
-                files,
-                knowledge,
-                &WaferExchange::default(),
-                tuner_config(*beta)?,
-            )?;
+            let rows = offline::offline(files, knowledge, &WaferExchange::default(), *beta)?;
             if *json {
                 println!("{}", serde_json::json!({ "iterations": rows }));
             } else {
@@ -259,16 +253,6 @@ fn gains(axis: &Axis, op: &GainsCommand) -> Result<(), String> {
         GainsCommand::Set { .. } => println!("gains v{}: {}", r.version, get_str(&r.message)),
     }
     Ok(())
-}
-
-fn tuner_config(beta: f64) -> Result<TunerConfig, String> {
-    if !(beta > 0.0 && beta <= 1.0) {
-        return Err(format!("--beta must be in (0, 1], got {beta}"));
-    }
-    Ok(TunerConfig {
-        beta,
-        ..TunerConfig::default()
-    })
 }
 
 fn knowledge_from(path: &std::path::Path) -> Result<LawKnowledge, String> {
@@ -333,7 +317,6 @@ fn tune(
     json: bool,
     setup: &Setup,
 ) -> Result<(), String> {
-    let cfg = tuner_config(beta)?;
     let start = match from {
         Some(s) => sweep::parse_gains(s).map_err(|e| format!("--from {e}"))?,
         None if setup.simulate => IsmcGains::new(40.0, 0.02).map_err(|e| e.0)?,
@@ -343,6 +326,7 @@ fn tune(
         }
     };
     let (mut exp, knowledge, where_) = experiments(axis_name, setup)?;
+    let cfg = tuning::config(beta)?;
     let pb = ProgressBar::new(iterations as u64);
     pb.set_style(
         ProgressStyle::with_template("tuning [{bar:40}] {pos}/{len} {msg}")

@@ -6,7 +6,6 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use control::ismc::IsmcGains;
-use control::self_tuning::TunerConfig;
 use control::wafer_exchange::WaferExchange;
 use ipc_types::TraceSample;
 use recorder::codec::{Sample, Stream};
@@ -81,7 +80,7 @@ pub fn offline(
     files: &[std::path::PathBuf],
     knowledge: Option<LawKnowledge>,
     exp: &WaferExchange,
-    cfg: TunerConfig,
+    beta: f64,
 ) -> Result<Vec<Row>, String> {
     let mut recs = files
         .iter()
@@ -111,7 +110,7 @@ pub fn offline(
         gains.extend(r.gains);
     }
     let window_len = exp.window_samples(1.0 / rate_hz);
-    let mut tuning = Tuning::new(&knowledge, cfg)?;
+    let mut tuning = Tuning::new(&knowledge, crate::tuning::config(beta)?)?;
     let mut rows = Vec::new();
     // Every stretch of one gains version is a candidate experiment.
     for seg in trace.chunk_by(|a, b| a.gains_version == b.gains_version) {

@@ -5,7 +5,6 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use control::ismc::IsmcGains;
-use control::self_tuning::TunerConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::experiment::{Experiment, LawKnowledge};
@@ -55,8 +54,8 @@ pub struct Sweep {
     pub starts: Vec<IsmcGains>,
     /// Iterations per path.
     pub iterations: usize,
-    /// The tuner's settings.
-    pub cfg: TunerConfig,
+    /// β of the update.
+    pub beta: f64,
 }
 
 fn bar(len: usize, what: &str) -> ProgressBar {
@@ -79,6 +78,7 @@ pub fn run(
     where_: &str,
     dir: &Path,
 ) -> Result<(), String> {
+    let cfg = crate::tuning::config(sweep.beta)?;
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let pb = bar(sweep.kappas.len() * sweep.epss.len(), "grid");
     let mut cost = vec![vec![f64::NAN; sweep.epss.len()]; sweep.kappas.len()];
@@ -99,7 +99,7 @@ pub fn run(
     for &start in &sweep.starts {
         let rows = tune(
             exp,
-            Tuning::new(knowledge, sweep.cfg)?,
+            Tuning::new(knowledge, cfg)?,
             start,
             sweep.iterations,
             |r| {
@@ -132,15 +132,7 @@ pub fn run(
         }
     }
     let (bi, bj) = argmin(&cost);
-    let limit = control::ismc_stability::boundary_layer_gain_limit(
-        &knowledge.model.plant(),
-        &knowledge.model.controller(),
-        knowledge.model.mass_kg(),
-        knowledge.spec.derivative,
-        1e9,
-    )
-    .map_err(|e| e.0)?
-    .map(|l| l.max_kappa_over_eps);
+    let limit = knowledge.kappa_over_eps_limit()?;
     let summary = serde_json::json!({
         "experiments": where_,
         "grid_min": {"kappa": sweep.kappas[bi], "eps": sweep.epss[bj], "cost": cost[bi][bj]},
@@ -153,7 +145,7 @@ pub fn run(
                 "iterations": p,
             })
         }).collect::<Vec<_>>(),
-        "config": sweep.cfg,
+        "config": cfg,
     });
     let write = |name: &str, text: &str| {
         std::fs::write(dir.join(name), text)

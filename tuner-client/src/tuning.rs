@@ -20,6 +20,17 @@ pub struct Row {
     pub first_cycle: u64,
 }
 
+/// The tuner's settings: damping β, the default trust region and Fig. 5's bounds.
+pub fn config(beta: f64) -> Result<TunerConfig, String> {
+    if !(beta > 0.0 && beta <= 1.0) {
+        return Err(format!("--beta must be in (0, 1], got {beta}"));
+    }
+    Ok(TunerConfig {
+        beta,
+        ..TunerConfig::default()
+    })
+}
+
 /// The tuner with its model knowledge.
 pub struct Tuning {
     model: SensitivityModel,
@@ -114,5 +125,52 @@ pub fn print_table(rows: &[Row]) {
             b.it.cost,
             b.it.tried.kappa / b.it.tried.eps
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::Simulated;
+    use control::wafer_exchange::WaferExchange;
+
+    #[test]
+    fn tuning_the_wafer_exchange_in_simulation_lowers_the_cost_inside_the_bounds() {
+        let knowledge = LawKnowledge::shipped();
+        let mut sim = Simulated {
+            knowledge: knowledge.clone(),
+            exp: WaferExchange::default(),
+        };
+        let cfg = config(0.4).unwrap();
+        let start = IsmcGains::new(140.0, 0.015).unwrap();
+        let rows = tune(
+            &mut sim,
+            Tuning::new(&knowledge, cfg).unwrap(),
+            start,
+            15,
+            |_| {},
+        )
+        .unwrap();
+        let accepted: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.it.verdict == Verdict::Accepted)
+            .map(|r| r.it.cost)
+            .collect();
+        assert!(accepted.windows(2).all(|w| w[1] < w[0]), "{accepted:?}");
+        assert!(
+            accepted.last().unwrap() < &(0.6 * accepted[0]),
+            "{accepted:?}"
+        );
+        let b = cfg.bounds;
+        assert!(
+            rows.iter()
+                .all(|r| (b.kappa_min..=b.kappa_max).contains(&r.it.next.kappa)
+                    && (b.eps_min..=b.eps_max).contains(&r.it.next.eps))
+        );
+    }
+
+    #[test]
+    fn beta_outside_zero_one_is_refused() {
+        assert!(config(0.0).is_err() && config(1.5).is_err() && config(f64::NAN).is_err());
     }
 }
