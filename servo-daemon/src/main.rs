@@ -209,6 +209,29 @@ fn run(cli: &Cli) -> Result<(), String> {
         "servo-daemon: stopped: safe command sent, {} cycles",
         shared.tele.cycles.load(Ordering::Relaxed)
     );
+    if cli.clock == ClockArg::Lockstep {
+        let us = |ns: u64| ns as f64 / 1e3;
+        let line = |d: ipc_types::DurationStats| {
+            format!(
+                "p50 {:.2} µs, p99 {:.2} µs, p99.9 {:.2} µs, max {:.2} µs, mean {:.3} µs",
+                us(d.p50_ns),
+                us(d.p99_ns),
+                us(d.p999_ns),
+                us(d.max_ns),
+                us(d.mean_ns)
+            )
+        };
+        let (rt, cycle) = (
+            shared.tele.round_trip.stats(),
+            shared.tele.lockstep_cycle.stats(),
+        );
+        info!(
+            "servo-daemon: lockstep, {} enabled cycles: round trip (command written → answering sample received) {}; cycle (wake-up → wake-up) {}",
+            rt.count,
+            line(rt),
+            line(cycle)
+        );
+    }
     Ok(())
 }
 

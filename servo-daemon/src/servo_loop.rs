@@ -461,6 +461,8 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
         next_deadline += period_ns;
     }
     let mut cycles: u64 = 0;
+    // Lockstep: (cycle, wake-up time, write time) of the last command an Enabled cycle wrote.
+    let mut sent: Option<(u64, u64, u64)> = None;
     while !shared.stop.load(Ordering::Relaxed) {
         // 1. Wait.
         let (woke, sample, latency_ns, overrun) = match clock {
@@ -502,6 +504,13 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
                 }
                 let woke = rt::now_ns();
                 let latency = got.map(|s: EncoderSample| woke.saturating_sub(s.timestamp_ns));
+                // The plant answers command k with sample k + 1.
+                if let (Some(s), Some((k, woke_k, written))) = (got, sent.take()) {
+                    if s.cycle == k.wrapping_add(1) {
+                        tele.round_trip.record(woke.saturating_sub(written));
+                        tele.lockstep_cycle.record(woke.saturating_sub(woke_k));
+                    }
+                }
                 (woke, got, latency, false)
             }
         };
@@ -521,6 +530,9 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
             }
             if out.publish_command {
                 ports.command.write(out.command);
+                if out.command.flags & command_flags::ENABLED != 0 {
+                    sent = Some((out.command.cycle, woke, t));
+                }
             }
             // Telemetry leaves through a lock-free queue; the trace thread publishes it.
             if shared.trace.push(out.trace).is_err() {

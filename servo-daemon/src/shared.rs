@@ -67,13 +67,15 @@ impl Ack {
     }
 }
 
-/// 1 µs buckets up to 1 ms, then 100 µs buckets up to 100 ms, then one overflow bucket.
+/// Fine buckets of `FINE_NS` up to 1000 `FINE_NS`, then coarse buckets of 100 `FINE_NS` up to
+/// 100 000 `FINE_NS`, then one overflow bucket. The default, 1 µs, covers 1 µs … 100 ms.
 const FINE: usize = 1000;
 const COARSE: usize = 990;
 const BUCKETS: usize = FINE + COARSE + 1;
 
-/// A histogram of durations that one thread records into and any thread reads.
-pub struct Histogram {
+/// A histogram of durations that one thread records into and any thread reads, at a
+/// resolution of `FINE_NS` nanoseconds.
+pub struct Histogram<const FINE_NS: u64 = 1000> {
     buckets: Box<[AtomicU64]>,
     count: AtomicU64,
     sum_ns: AtomicU64,
@@ -81,7 +83,7 @@ pub struct Histogram {
     max_ns: AtomicU64,
 }
 
-impl Default for Histogram {
+impl<const FINE_NS: u64> Default for Histogram<FINE_NS> {
     fn default() -> Self {
         Self {
             buckets: (0..BUCKETS).map(|_| AtomicU64::new(0)).collect(),
@@ -93,15 +95,15 @@ impl Default for Histogram {
     }
 }
 
-impl Histogram {
+impl<const FINE_NS: u64> Histogram<FINE_NS> {
     /// Records one duration (no allocation, no lock).
     #[inline]
     pub fn record(&self, ns: u64) {
-        let us = ns / 1000;
-        let i = if us < FINE as u64 {
-            us as usize
+        let fine_end = FINE as u64 * FINE_NS;
+        let i = if ns < fine_end {
+            (ns / FINE_NS) as usize
         } else {
-            (FINE + ((us - FINE as u64) / 100) as usize).min(BUCKETS - 1)
+            (FINE + ((ns - fine_end) / (100 * FINE_NS)) as usize).min(BUCKETS - 1)
         };
         self.buckets[i].fetch_add(1, Ordering::Relaxed);
         self.count.fetch_add(1, Ordering::Relaxed);
@@ -112,9 +114,9 @@ impl Histogram {
 
     fn bucket_upper_ns(i: usize) -> u64 {
         if i < FINE {
-            (i as u64 + 1) * 1000
+            (i as u64 + 1) * FINE_NS
         } else {
-            (FINE as u64 + (i - FINE + 1) as u64 * 100) * 1000
+            (FINE as u64 + (i - FINE + 1) as u64 * 100) * FINE_NS
         }
     }
 
@@ -195,6 +197,12 @@ pub struct Telemetry {
     pub latency: Histogram,
     /// Compute time.
     pub compute: Histogram,
+    /// Lockstep only: from writing the command of an Enabled cycle to receiving the sample
+    /// that answers it (the servo↔plant round trip), 10 ns resolution.
+    pub round_trip: Histogram<10>,
+    /// Lockstep only: from the wake-up of an Enabled cycle to the next wake-up (round trip
+    /// plus law step), 10 ns resolution; its mean is the inverse of the lockstep throughput.
+    pub lockstep_cycle: Histogram<10>,
     /// The loop thread's id (for tools that inspect it).
     pub loop_tid: AtomicU64,
 }
@@ -249,7 +257,7 @@ mod tests {
 
     #[test]
     fn histogram_percentiles_fall_in_the_right_buckets() {
-        let h = Histogram::default();
+        let h: Histogram = Histogram::default();
         for i in 0..1000u64 {
             h.record(i * 1000 + 500);
         }
@@ -260,5 +268,17 @@ mod tests {
         assert_eq!(s.max_ns, 5_000_000);
         assert!((499_000..=501_000).contains(&s.p50_ns), "{s:?}");
         assert!((989_000..=991_000).contains(&s.p99_ns), "{s:?}");
+    }
+
+    #[test]
+    fn a_finer_histogram_resolves_tens_of_nanoseconds() {
+        let h = Histogram::<10>::default();
+        for ns in [1_234, 1_236, 1_238, 50_000] {
+            h.record(ns);
+        }
+        let s = h.stats();
+        assert_eq!(s.p50_ns, 1_240, "{s:?}");
+        assert_eq!(s.max_ns, 50_000);
+        assert!((50_000..=51_000).contains(&s.p999_ns), "{s:?}");
     }
 }
