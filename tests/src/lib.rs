@@ -37,9 +37,10 @@ pub fn bin(name: &str) -> PathBuf {
 /// builds running beside the tests do not starve the loop.
 pub const RT: &str = "cpu = 1\npriority = 80";
 
-/// Takes this test binary's turn for a stack with SCHED_FIFO threads. Two such stacks at once
-/// on 2 cores keep the CPUs busy at RT priority until the kernel's RT throttling (50 ms of every
-/// second by default) parks them all, which the watchdog rightly takes for missing samples.
+/// Takes this test binary's turn for a stack that keeps the CPUs busy: SCHED_FIFO threads
+/// (two such stacks at once on 2 cores run into the kernel's RT throttling, 50 ms of every
+/// second by default, which the watchdog rightly takes for missing samples), or a lockstep
+/// loop at full speed (whose trace subscribers must keep up).
 pub fn realtime_turn() -> std::sync::MutexGuard<'static, ()> {
     static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
     // A failed test poisons the lock; the next one still gets its turn.
@@ -176,6 +177,36 @@ spin_us = 20
 sleep_us = 10
 "#
     )
+}
+
+/// Starts `recorder --axis AXIS record --out FILE extra..` and waits until it is subscribed.
+pub fn start_recorder(axis: &str, dir: &Path, out: &Path, extra: &[&str]) -> Proc {
+    let mut args = vec!["--axis", axis, "record", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let p = Proc::start("recorder", &args, dir.join("recorder.log"));
+    let t0 = Instant::now();
+    while !p.log_text().contains("recording axis") {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "recorder did not start: {}",
+            p.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    p
+}
+
+/// Lockstep needs no real-time priority; the plant at SCHED_FIFO, spinning on its core,
+/// would only crowd out the trace readers (a test's, the tuner's).
+pub fn calm(plant_cfg: String) -> String {
+    plant_cfg.replace("priority = 70", "")
+}
+
+/// A plant config whose stage is braked while no Enabled loop drives it: under the −20 N
+/// force a disabled stage would otherwise drift for as long as the enable takes to come
+/// (in lockstep, seconds of plant time).
+pub fn braked(plant_cfg: String) -> String {
+    plant_cfg.replace("[stage]\n", "[stage]\nbrake_when_safe = true\n")
 }
 
 /// A process started by a test; killed (SIGKILL) when dropped if still running.

@@ -159,12 +159,6 @@ fn lockstep(cfg: String) -> String {
         .replace("lockstep_timeout_ms = 100", "lockstep_timeout_ms = 1000")
 }
 
-/// Lockstep needs no real-time priority; the plant at SCHED_FIFO would only crowd out the
-/// test's trace recorder.
-fn calm(cfg: String) -> String {
-    cfg.replace("priority = 70", "")
-}
-
 #[test]
 fn lockstep_ismc_move_is_bit_identical_to_in_process_simulation() {
     let axis = axis("lock-ismc");

@@ -66,23 +66,6 @@ impl Stack {
     }
 }
 
-/// Starts `recorder --axis AXIS record --out FILE extra..` and waits until it is subscribed.
-fn start_recorder(axis: &str, dir: &Path, out: &Path, extra: &[&str]) -> Proc {
-    let mut args = vec!["--axis", axis, "record", "--out", out.to_str().unwrap()];
-    args.extend_from_slice(extra);
-    let p = Proc::start("recorder", &args, dir.join("recorder.log"));
-    let t0 = Instant::now();
-    while !p.log_text().contains("recording axis") {
-        assert!(
-            t0.elapsed() < Duration::from_secs(10),
-            "recorder did not start: {}",
-            p.log_text()
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    p
-}
-
 /// SIGTERM to the recorder: it must close its file and exit 0.
 fn stop_recorder(mut rec: Proc) {
     assert_eq!(

@@ -64,15 +64,54 @@ impl std::fmt::Display for CutError {
     }
 }
 
+/// Whether `later` replaces `earlier` in the trace: in realtime, a tick without a sample is
+/// traced (flagged `BAD_SAMPLE`) for the cycle it waited for, and traced again when the
+/// late sample comes and the law runs on it.
+pub fn supersedes(later: &TraceSample, earlier: &TraceSample) -> bool {
+    later.cycle == earlier.cycle && earlier.flags & ipc_types::trace_flags::BAD_SAMPLE != 0
+}
+
+/// Drops the records that later ones of the same cycle supersede.
+pub fn drop_superseded(samples: &mut Vec<TraceSample>) {
+    samples.dedup_by(|later, earlier| {
+        let s = supersedes(later, earlier);
+        if s {
+            *earlier = *later;
+        }
+        s
+    });
+}
+
+/// Where the experiment's move goes and how long its window is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Shape {
+    /// The move's end, m.
+    pub target_m: f64,
+    /// Samples in the performance window.
+    pub window_len: usize,
+}
+
+impl Shape {
+    /// The shape of `exp` on a loop of sample time `period_s`.
+    pub fn of(exp: &WaferExchange, period_s: f64) -> Self {
+        Self {
+            target_m: exp.distance_m,
+            window_len: exp.window_samples(period_s),
+        }
+    }
+}
+
 /// Cuts one experiment out of the trace: `samples` start at the first sample of the gains
-/// `version`, one per cycle; the experiment is the first move that starts after that, and
-/// its window the `window_len` samples from the first one at rest at the move's end.
+/// `version`, one per cycle; the experiment is the first move that starts after that (it
+/// must end at the shape's target), and its window the `window_len` samples from the first
+/// one at rest at the move's end.
 pub fn cut(
     samples: &[TraceSample],
     gains: IsmcGains,
     version: u64,
-    window_len: usize,
+    shape: Shape,
 ) -> Result<Measured, CutError> {
+    let window_len = shape.window_len;
     let first = samples
         .first()
         .ok_or(CutError::Incomplete("no trace samples"))?;
@@ -103,6 +142,12 @@ pub fn cut(
         started |= s.profile_start_cycle != idle_profile;
         moved |= started && !at_rest;
         if moved && at_rest && end.is_none() {
+            if s.r_m != shape.target_m {
+                return Err(CutError::Invalid(format!(
+                    "the move went to {} m, not to the experiment's {} m",
+                    s.r_m, shape.target_m
+                )));
+            }
             end = Some(i);
         }
         if end.is_some_and(|e| i + 1 == e + window_len) {
@@ -277,7 +322,7 @@ mod tests {
         let exp = WaferExchange::default();
         let gains = IsmcGains::new(100.0, 0.005).unwrap();
         let (sim, samples) = traced(&exp, gains);
-        let cut = cut(&samples, gains, 7, exp.window_samples(2e-4)).unwrap();
+        let cut = cut(&samples, gains, 7, Shape::of(&exp, 2e-4)).unwrap();
         assert_eq!(cut.window, sim.window);
         assert_eq!(cut.sigma, sim.sigma);
         assert_eq!(cut.window_error(), sim.window_error());
@@ -289,7 +334,7 @@ mod tests {
         let exp = WaferExchange::default();
         let gains = IsmcGains::new(100.0, 0.005).unwrap();
         let (_, samples) = traced(&exp, gains);
-        let n = exp.window_samples(2e-4);
+        let n = Shape::of(&exp, 2e-4);
         let mut gap = samples.clone();
         gap.remove(3000);
         assert!(matches!(cut(&gap, gains, 7, n), Err(CutError::Gap(_))));
@@ -306,6 +351,11 @@ mod tests {
                 "the trace ends inside the performance window"
             ))
         );
+        let elsewhere = Shape { target_m: 0.1, ..n };
+        assert!(matches!(
+            cut(&samples, gains, 7, elsewhere),
+            Err(CutError::Invalid(_))
+        ));
         assert_eq!(
             cut(&samples[..100], gains, 7, n),
             Err(CutError::Incomplete(

@@ -36,15 +36,16 @@ impl Axis {
         })
     }
 
-    /// A control request; `Err` with the daemon's reason if refused. `pump` runs while the
-    /// reply is awaited (the tuner drains the trace meanwhile).
+    /// A control request; the daemon's message and, for a move, the cycle it starts; `Err`
+    /// with the daemon's reason if refused. `pump` runs while the reply is awaited (the tuner
+    /// drains the trace meanwhile).
     pub fn command(
         &self,
         kind: RequestKind,
         target_m: f64,
         profile: Option<&str>,
         pump: &mut dyn FnMut() -> Result<(), String>,
-    ) -> Result<String, String> {
+    ) -> Result<(String, u64), String> {
         let mut req = ControlRequest::new(kind);
         req.timestamp_ns = ipc_types::monotonic_ns();
         req.target_m = target_m;
@@ -56,7 +57,11 @@ impl Axis {
         }
         let r = call(&self.control, req, &self.name, pump)?;
         let msg = get_str(&r.message).to_string();
-        if r.accepted == 1 { Ok(msg) } else { Err(msg) }
+        if r.accepted == 1 {
+            Ok((msg, r.start_cycle))
+        } else {
+            Err(msg)
+        }
     }
 
     /// A gains request (get or set); `Err` with the daemon's reason if refused.
@@ -81,8 +86,13 @@ impl Axis {
             .map_err(|e| e.to_string())?;
         let t0 = Instant::now();
         loop {
-            if let Ok(Some(s)) = sub.receive() {
-                return Ok(*s.payload());
+            // The newest of what is there: the subscriber may start with older samples.
+            let mut newest = None;
+            while let Ok(Some(s)) = sub.receive() {
+                newest = Some(*s.payload());
+            }
+            if let Some(s) = newest {
+                return Ok(s);
             }
             if t0.elapsed() > Duration::from_secs(3) {
                 return Err(format!(

@@ -10,14 +10,20 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use ipc_types::{GainsRequest, RequestKind, TraceSample};
 
-use crate::experiment::{CutError, Experiment, Measured, cut};
+use crate::experiment::{CutError, Experiment, Measured, Shape, cut, supersedes};
 use crate::ipc::Axis;
 
-/// Runs of one experiment that lost trace samples before it gives up.
-const ATTEMPTS: usize = 3;
+/// Runs of one experiment that lost trace samples before it gives up (a lost run costs
+/// little: in lockstep, tens of milliseconds).
+const ATTEMPTS: usize = 5;
 
 /// Longest wait for the trace to reach a point of the experiment.
 const PROGRESS_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// SCHED_FIFO priority of the tuner while it takes a trace: above any ordinary process, so
+/// that a lockstep loop at full speed beside it cannot keep it off the CPU until its trace
+/// buffer overflows, and below the servo loop (80) and the emulator (70).
+const TRACE_PRIORITY: u8 = 10;
 
 /// Settling at rest after the move back, before the next gains: s.
 const SETTLE_S: f64 = 0.3;
@@ -45,8 +51,13 @@ impl Tap {
         while let Some(s) = self.sub.receive().map_err(|e| format!("trace: {e:?}"))? {
             let s = *s.payload();
             if self.collecting && s.cycle >= self.from {
-                self.expect(s.cycle);
-                self.buf.push(s);
+                match self.buf.last_mut() {
+                    Some(prev) if supersedes(&s, prev) => *prev = s,
+                    _ => {
+                        self.expect(s.cycle);
+                        self.buf.push(s);
+                    }
+                }
             }
             self.last = Some(s);
         }
@@ -125,6 +136,10 @@ pub struct Live {
     exp: WaferExchange,
     profile: Option<String>,
     period_s: f64,
+    /// The start cycle of the experiment's move until its window is taken.
+    moving: Option<u64>,
+    /// Disable and enable the loop before each experiment.
+    reset_law: bool,
     /// Experiments run again because trace samples were lost.
     pub repeats: usize,
 }
@@ -132,13 +147,19 @@ pub struct Live {
 impl Live {
     /// On `axis`, whose daemon runs at `rate_hz`; the move is `exp`'s distance with the
     /// daemon's profile `profile` (its `default` if none). Moves the stage to 0 and lets it
-    /// settle, so that every experiment starts at rest.
+    /// settle, so that every experiment starts at rest. With `reset_law`, each experiment
+    /// starts with a disable and an enable, which reset the law's state: then every one
+    /// starts where the simulation does, and J does not depend on the history of the gains
+    /// (with κ near |f_d| the saturated integrator takes seconds to forget it). Only for an
+    /// axis that a brake holds while disabled.
     pub fn new(
         axis: Axis,
         rate_hz: f64,
         exp: WaferExchange,
         profile: Option<String>,
+        reset_law: bool,
     ) -> Result<Self, String> {
+        raise_priority();
         let tap = Tap {
             sub: axis.trace()?,
             last: None,
@@ -154,6 +175,8 @@ impl Live {
             exp,
             profile,
             period_s: 1.0 / rate_hz,
+            moving: None,
+            reset_law,
             repeats: 0,
         };
         live.move_and_settle(0.0)?;
@@ -164,37 +187,32 @@ impl Live {
         (s / self.period_s).round() as u64
     }
 
-    /// A control request, answered while the trace is drained.
-    fn command(&mut self, kind: RequestKind, target_m: f64) -> Result<String, String> {
+    /// A move, answered while the trace is drained; the cycle it starts.
+    fn start_move(&mut self, target_m: f64) -> Result<u64, String> {
+        let kind = RequestKind::Move;
         let tap = &mut self.tap;
         let at = tap.last.map(|s| s.cycle);
         self.axis
             .command(kind, target_m, self.profile.as_deref(), &mut || tap.pump())
+            .map(|(_, start)| start)
             .map_err(|e| format!("{kind:?} to {target_m} m (trace at cycle {at:?}): {e}"))
     }
 
     /// Moves to `target_m` and waits until the setpoint is at rest there and `SETTLE_S` more.
     fn move_and_settle(&mut self, target_m: f64) -> Result<(), String> {
-        // A move in progress (an experiment cut short) ends first: the setpoint at rest for
-        // a few cycles (a move's first sample is at rest too).
-        let mut rest_run = 0;
-        self.tap
-            .wait_for(&self.axis.name, "end of the move in progress", |s| {
-                rest_run = if s.v_mps == 0.0 && s.a_mps2 == 0.0 {
-                    rest_run + 1
-                } else {
-                    0
-                };
-                rest_run >= 10
+        // A move of an experiment cut short ends first.
+        if let Some(start) = self.moving.take() {
+            self.tap.wait_for(&self.axis.name, "end of the move", |s| {
+                s.cycle > start && s.v_mps == 0.0 && s.a_mps2 == 0.0
             })?;
-        let before = self.tap.last.map(|s| s.profile_start_cycle);
-        self.command(RequestKind::Move, target_m)?;
+        }
+        let start = self.start_move(target_m)?;
         let settle = self.cycles(SETTLE_S);
         let mut rest_cycle = None;
         self.tap
             .wait_for(&self.axis.name, "settling after the move", |s| {
                 let at_rest = s.v_mps == 0.0 && s.a_mps2 == 0.0 && s.r_m == target_m;
-                if Some(s.profile_start_cycle) != before && at_rest {
+                if s.cycle >= start && at_rest {
                     let c = *rest_cycle.get_or_insert(s.cycle);
                     return s.cycle >= c + settle;
                 }
@@ -213,6 +231,14 @@ impl Live {
     }
 
     fn collect(&mut self, gains: IsmcGains) -> Result<Measured, Failed> {
+        if self.reset_law {
+            for kind in [RequestKind::Disable, RequestKind::Enable] {
+                let tap = &mut self.tap;
+                self.axis
+                    .command(kind, 0.0, None, &mut || tap.pump())
+                    .map_err(|e| Failed::Fatal(format!("{kind:?} refused: {e}")))?;
+            }
+        }
         let tap = &mut self.tap;
         let reply = self
             .axis
@@ -231,18 +257,21 @@ impl Live {
         self.tap
             .wait_for(&self.axis.name, "pre-roll", |s| s.cycle >= c + pre_roll)
             .map_err(Failed::Fatal)?;
-        self.command(RequestKind::Move, self.exp.distance_m)
+        let start = self
+            .start_move(self.exp.distance_m)
             .map_err(|e| Failed::Fatal(format!("move refused: {e}")))?;
-        let window_len = self.exp.window_samples(self.period_s);
+        self.moving = Some(start);
+        let shape = Shape::of(&self.exp, self.period_s);
         let t0 = Instant::now();
         loop {
             self.tap.pump().map_err(Failed::Fatal)?;
             if let Some(lost) = self.tap.lost.take() {
                 return Err(Failed::Lost(lost));
             }
-            match cut(&self.tap.buf, gains, reply.version, window_len) {
+            match cut(&self.tap.buf, gains, reply.version, shape) {
                 Ok(m) => {
                     self.tap.collecting = false;
+                    self.moving = None;
                     self.move_and_settle(0.0).map_err(Failed::Fatal)?;
                     return Ok(m);
                 }
@@ -280,5 +309,24 @@ impl Experiment for Live {
         Err(format!(
             "trace samples lost in {ATTEMPTS} runs in a row (last: {why}); is the machine overloaded?"
         ))
+    }
+}
+
+/// Runs the calling thread at [`TRACE_PRIORITY`], or says in one line why not.
+fn raise_priority() {
+    use thread_priority::unix::{
+        RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+        thread_native_id,
+    };
+    use thread_priority::{ThreadPriority, ThreadPriorityValue};
+    let value = ThreadPriorityValue::try_from(TRACE_PRIORITY).expect("a valid priority");
+    if let Err(e) = set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    ) {
+        eprintln!(
+            "tuner-client: SCHED_FIFO {TRACE_PRIORITY} refused ({e:?}): under load the trace may overflow and experiments be repeated"
+        );
     }
 }

@@ -138,6 +138,11 @@ struct Setup {
     /// The daemon's move profile for the experiment (its `default` if absent).
     #[arg(long)]
     profile: Option<String>,
+    /// Disable and enable the loop before each experiment, resetting the law's state, so
+    /// that every experiment starts as the simulation does. Only on an axis held by a brake
+    /// while disabled (the emulator's `brake_when_safe`).
+    #[arg(long)]
+    reset_law: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -230,7 +235,7 @@ fn run(cli: &Cli) -> Result<(), String> {
         }
     };
     let axis = Axis::connect(&cli.axis)?;
-    println!("{}", axis.command(kind, target, profile, &mut idle)?);
+    println!("{}", axis.command(kind, target, profile, &mut idle)?.0);
     Ok(())
 }
 
@@ -305,7 +310,13 @@ fn experiments(
     } else {
         "realtime"
     };
-    let live = live::Live::new(axis, st.rate_hz, exp, setup.profile.clone())?;
+    let live = live::Live::new(
+        axis,
+        st.rate_hz,
+        exp,
+        setup.profile.clone(),
+        setup.reset_law,
+    )?;
     Ok((Box::new(live), knowledge, format!("{clock} over IPC")))
 }
 

@@ -11,7 +11,7 @@ use ipc_types::TraceSample;
 use recorder::codec::{Sample, Stream};
 use recorder::read::{End, Item, load, scan};
 
-use crate::experiment::{CutError, LawKnowledge, cut};
+use crate::experiment::{CutError, LawKnowledge, Shape, cut, drop_superseded};
 use crate::tuning::{Row, Tuning};
 
 /// What a recording holds for the tuner.
@@ -109,7 +109,8 @@ pub fn offline(
         trace.extend(r.trace);
         gains.extend(r.gains);
     }
-    let window_len = exp.window_samples(1.0 / rate_hz);
+    drop_superseded(&mut trace);
+    let shape = Shape::of(exp, 1.0 / rate_hz);
     let mut tuning = Tuning::new(&knowledge, crate::tuning::config(beta)?)?;
     let mut rows = Vec::new();
     // Every stretch of one gains version is a candidate experiment.
@@ -121,7 +122,7 @@ pub fn offline(
             );
             continue;
         };
-        match cut(seg, g, v, window_len) {
+        match cut(seg, g, v, shape) {
             Ok(m) => rows.push(tuning.observe(&m)),
             Err(CutError::Incomplete(why)) => {
                 eprintln!(

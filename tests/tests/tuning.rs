@@ -1,0 +1,246 @@
+//! Self-tuning over IPC: `tuner-client tune` and `sweep` against a lockstep daemon and the
+//! emulated wafer stage, and `tuner-client offline` on the recording of a realtime session.
+
+use std::path::Path;
+use std::time::Duration;
+
+use servo_tests::*;
+
+/// Emulator (braked while disabled, −20 N, 1 nm noise) and daemon for `axis`, enabled.
+fn start(axis: &str, dir: &Path, rt: &str, lockstep: bool) -> (Proc, Proc) {
+    let dcfg = write(dir, "servo.toml", &ismc_daemon_config(axis, rt, 250));
+    let pcfg = write(
+        dir,
+        "plant.toml",
+        &braked(wafer_plant_config(axis, 100, "")),
+    );
+    let mut args = vec!["--config", dcfg.to_str().unwrap()];
+    if lockstep {
+        args.extend(["--clock", "lockstep"]);
+    }
+    let daemon = Proc::start("servo-daemon", &args, dir.join("servo.log"));
+    let plant = Proc::start(
+        "plant-emulator",
+        &["--config", pcfg.to_str().unwrap()],
+        dir.join("plant.log"),
+    );
+    command_ok(axis, &["enable"]);
+    (plant, daemon)
+}
+
+/// `tuner-client --axis AXIS ARGS.. --json`, parsed.
+fn json(axis: &str, args: &[&str]) -> serde_json::Value {
+    let mut all = vec!["--axis", axis];
+    all.extend_from_slice(args);
+    all.push("--json");
+    let out = run("tuner-client", &all);
+    assert!(
+        out.status.success(),
+        "tuner-client {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON")
+}
+
+fn costs(rows: &serde_json::Value, verdict: &str) -> Vec<f64> {
+    rows.as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["verdict"] == verdict)
+        .map(|r| r["cost"].as_f64().unwrap())
+        .collect()
+}
+
+#[test]
+fn tune_over_ipc_in_lockstep_lowers_the_cost_from_each_start_of_fig5() {
+    let _rt = realtime_turn();
+    let axis = axis("tune");
+    let dir = scratch(&axis);
+    let (_plant, _daemon) = start(&axis, &dir, "", true);
+    let model = control::models::seed000();
+    let limit = control::ismc_stability::boundary_layer_gain_limit(
+        &model.plant(),
+        &model.controller(),
+        model.mass_kg(),
+        control::ismc::Derivative::Bdf2,
+        1e9,
+    )
+    .unwrap()
+    .unwrap()
+    .max_kappa_over_eps;
+    let mut best_of_all = f64::INFINITY;
+    for start in ["20,0.015", "140,0.015", "20,0.002", "140,0.002"] {
+        let live = json(
+            &axis,
+            &["tune", "--from", start, "--iterations", "15", "--reset-law"],
+        );
+        let sim = json(
+            &axis,
+            &["tune", "--from", start, "--iterations", "1", "--simulate"],
+        );
+        let rows = &live["iterations"];
+        eprintln!(
+            "from {start}: best {} (first J {}, simulation {})",
+            live["best"], rows[0]["cost"], sim["iterations"][0]["cost"]
+        );
+        assert_eq!(rows.as_array().unwrap().len(), 15);
+        // With the law reset before each experiment, the experiment over IPC is the simulated
+        // one but for the noise (another stretch of the same seeded sequence) and the stage's
+        // last nanometres of settling. Past the boundary-layer stability limit the loop
+        // chatters and J depends on the noise: no such comparison there.
+        let (j_live, j_sim) = (
+            rows[0]["cost"].as_f64().unwrap(),
+            sim["iterations"][0]["cost"].as_f64().unwrap(),
+        );
+        let (k, e) = (
+            rows[0]["tried"]["kappa"].as_f64().unwrap(),
+            rows[0]["tried"]["eps"].as_f64().unwrap(),
+        );
+        if k / e < limit {
+            assert!(
+                (j_live / j_sim - 1.0).abs() < 1e-2,
+                "{start}: J {j_live} over IPC, {j_sim} simulated"
+            );
+        }
+        let accepted = costs(rows, "accepted");
+        assert!(
+            accepted.windows(2).all(|w| w[1] < w[0]),
+            "{start}: accepted costs must fall: {accepted:?}"
+        );
+        assert!(
+            accepted.len() >= 2,
+            "{start}: no step was ever accepted: {accepted:?}"
+        );
+        best_of_all = best_of_all.min(*accepted.last().unwrap());
+        // Every experiment ran with its own gains version, one after the other.
+        let versions: Vec<u64> = rows
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["version"].as_u64().unwrap())
+            .collect();
+        assert!(versions.windows(2).all(|w| w[1] > w[0]), "{versions:?}");
+        // The best gains are left in force.
+        let g = json(&axis, &["gains", "get"]);
+        assert_eq!(g["kappa"], live["best"]["kappa"]);
+        assert_eq!(g["eps"], live["best"]["eps"]);
+    }
+    let st = status(&axis, Duration::from_secs(5));
+    assert_eq!(st["state"], "enabled", "{st}");
+    // The least cost over Fig. 5's domain, from a grid of simulated experiments: the tuner
+    // over IPC gets there (to within the grid's resolution) from at least one start.
+    let out = dir.join("grid");
+    let o = run(
+        "tuner-client",
+        &[
+            "sweep",
+            "--simulate",
+            "--starts",
+            "140,0.015",
+            "--iterations",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let grid: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    let least = grid["grid_min"]["cost"].as_f64().unwrap();
+    eprintln!("best over IPC {best_of_all:e}, least on the simulated grid {least:e}");
+    assert!(best_of_all < 1.2 * least, "{best_of_all} vs {least}");
+}
+
+#[test]
+fn sweep_over_ipc_writes_the_grid_the_paths_and_the_picture() {
+    let _rt = realtime_turn();
+    let axis = axis("sweep");
+    let dir = scratch(&axis);
+    let (_plant, _daemon) = start(&axis, &dir, "", true);
+    let out = dir.join("fig5");
+    let o = run(
+        "tuner-client",
+        &[
+            "--axis",
+            &axis,
+            "sweep",
+            "--kappa",
+            "40:140:3",
+            "--eps",
+            "0.003:0.015:2",
+            "--starts",
+            "140,0.015",
+            "--iterations",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    eprintln!("{text}");
+    let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
+    let grid: Vec<(f64, f64, f64)> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            (f[0], f[1], f[2])
+        })
+        .collect();
+    assert_eq!(grid.len(), 6, "{csv}");
+    let min = grid.iter().min_by(|a, b| a.2.total_cmp(&b.2)).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    assert_eq!(summary["grid_min"]["kappa"].as_f64().unwrap(), min.0);
+    assert_eq!(summary["grid_min"]["eps"].as_f64().unwrap(), min.1);
+    assert_eq!(
+        summary["paths"][0]["iterations"].as_array().unwrap().len(),
+        3
+    );
+    let paths = std::fs::read_to_string(out.join("paths.csv")).unwrap();
+    assert_eq!(paths.lines().count(), 4, "{paths}");
+    let png = std::fs::read(out.join("sweep.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+}
+
+#[test]
+fn offline_on_the_recording_of_a_realtime_session_gives_the_live_updates_bit_for_bit() {
+    let _rt = realtime_turn();
+    let axis = axis("offline");
+    let dir = scratch(&axis);
+    let (_plant, _daemon) = start(&axis, &dir, RT, false);
+    let file = dir.join("session.mcap");
+    let mut rec = start_recorder(
+        &axis,
+        &dir,
+        &file,
+        &["--daemon-config", dir.join("servo.toml").to_str().unwrap()],
+    );
+    let live = json(&axis, &["tune", "--from", "100,0.005", "--iterations", "3"]);
+    assert_eq!(
+        rec.terminate(Duration::from_secs(10)),
+        Some(0),
+        "{}",
+        rec.log_text()
+    );
+    let offline = json(&axis, &["offline", file.to_str().unwrap()]);
+    eprintln!(
+        "live {}\noffline {}",
+        live["iterations"], offline["iterations"]
+    );
+    assert_eq!(offline["iterations"], live["iterations"]);
+    // Garbage is a clear error, not a panic.
+    let junk = write(&dir, "junk.mcap", "not a recording");
+    let o = run("tuner-client", &["offline", junk.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("not an MCAP file"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
