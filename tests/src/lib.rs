@@ -358,7 +358,7 @@ pub fn command_ok(axis: &str, args: &[&str]) -> String {
 pub fn cycle_in(msg: &str) -> u64 {
     msg.split_whitespace()
         .filter_map(|w| w.trim_matches(|c: char| !c.is_ascii_digit()).parse().ok())
-        .last()
+        .next_back()
         .expect("a cycle number")
 }
 

@@ -134,7 +134,7 @@ pub fn cut(
         }
         if s.state != ipc_types::ServoState::Enabled as u32 {
             return Err(CutError::Invalid(format!(
-                "the daemon left Enabled at cycle {} (see its status)",
+                "the daemon was not Enabled at cycle {} (see its status)",
                 s.cycle
             )));
         }
