@@ -755,3 +755,15 @@ pub fn cleanup_and_count_alive(name: &str) -> usize {
     });
     alive
 }
+
+/// Takes every waiting sample and returns the newest (a subscriber may hold older ones).
+#[inline]
+pub fn newest<T: std::fmt::Debug + Copy + ZeroCopySend>(
+    sub: &Subscriber<ipc::Service, T, ()>,
+) -> Option<T> {
+    let mut last = None;
+    while let Ok(Some(s)) = sub.receive() {
+        last = Some(*s.payload());
+    }
+    last
+}

@@ -19,7 +19,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use ipc_types::{
     ActuatorCommand, EncoderSample, FaultCause, ServoState, SetpointSample, TraceSample,
-    command_flags, trace_flags,
+    command_flags, services::newest, trace_flags,
 };
 
 use crate::rt;
@@ -436,18 +436,6 @@ impl Servo {
             reserved: 0,
         }
     }
-}
-
-/// Takes every waiting sample and returns the newest.
-#[inline]
-fn newest<T: std::fmt::Debug + Copy + ZeroCopySend>(
-    sub: &Subscriber<ipc::Service, T, ()>,
-) -> Option<T> {
-    let mut last = None;
-    while let Ok(Some(s)) = sub.receive() {
-        last = Some(*s.payload());
-    }
-    last
 }
 
 /// Cycles of start-up before the allocation counter is armed.

@@ -86,12 +86,7 @@ impl Axis {
             .map_err(|e| e.to_string())?;
         let t0 = Instant::now();
         loop {
-            // The newest of what is there: the subscriber may start with older samples.
-            let mut newest = None;
-            while let Ok(Some(s)) = sub.receive() {
-                newest = Some(*s.payload());
-            }
-            if let Some(s) = newest {
+            if let Some(s) = services::newest(&sub) {
                 return Ok(s);
             }
             if t0.elapsed() > Duration::from_secs(3) {

@@ -19,7 +19,7 @@ use clap::{Parser, ValueEnum};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use ipc_types::services::{self, CommandReader, CommandWriter};
+use ipc_types::services::{self, CommandReader, CommandWriter, newest};
 use ipc_types::{ActuatorCommand, EncoderSample, PROTOCOL_VERSION, Topic, monotonic_ns};
 
 /// A side gives up when its peer has not answered for this long.
@@ -138,17 +138,6 @@ impl CommandRx {
             CommandRx::Sub(s) => newest(s),
         }
     }
-}
-
-/// Takes every waiting sample and returns the newest.
-fn newest<T: std::fmt::Debug + Copy + ZeroCopySend>(
-    sub: &Subscriber<ipc::Service, T, ()>,
-) -> Option<T> {
-    let mut last = None;
-    while let Ok(Some(s)) = sub.receive() {
-        last = Some(*s.payload());
-    }
-    last
 }
 
 /// Busy-polls `poll` until it yields, spinning for `spin_ns` after `since`, then sleeping
