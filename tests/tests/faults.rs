@@ -8,18 +8,20 @@ use servo_tests::*;
 
 const SECS: fn(u64) -> Duration = Duration::from_secs;
 
-fn start_pair(
+/// Emulator and daemon; `plant` may rework the emulator's config.
+fn start_pair_with(
     axis: &str,
     max_bad: u32,
     plant_timeout: u64,
     faults: &str,
+    plant: fn(String) -> String,
 ) -> (std::path::PathBuf, Proc, Proc) {
     let dir = scratch(axis);
     let dcfg = write(&dir, "servo.toml", &ismc_daemon_config(axis, RT, max_bad));
     let pcfg = write(
         &dir,
         "plant.toml",
-        &wafer_plant_config(axis, plant_timeout, faults),
+        &plant(wafer_plant_config(axis, plant_timeout, faults)),
     );
     let plant = Proc::start(
         "plant-emulator",
@@ -32,6 +34,15 @@ fn start_pair(
         dir.join("servo.log"),
     );
     (dir, plant, daemon)
+}
+
+fn start_pair(
+    axis: &str,
+    max_bad: u32,
+    plant_timeout: u64,
+    faults: &str,
+) -> (std::path::PathBuf, Proc, Proc) {
+    start_pair_with(axis, max_bad, plant_timeout, faults, |c| c)
 }
 
 #[test]
@@ -99,7 +110,9 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
     let axis = axis("kill-daemon");
     let timeout_cycles = 100;
     let rec = record_encoder(&axis);
-    let (dir, plant, mut daemon) = start_pair(&axis, 250, timeout_cycles, "");
+    // Braked: the dead daemon's stage holds still (under −20 N it would otherwise drift past
+    // the position limit before a new daemon, started seconds later on a loaded VM, enables).
+    let (dir, plant, mut daemon) = start_pair_with(&axis, 250, timeout_cycles, "", braked);
     command_ok(&axis, &["enable"]);
     command_ok(&axis, &["move", "--to", "0.05", "--profile", "slow"]);
     std::thread::sleep(Duration::from_millis(300));
@@ -120,6 +133,14 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
         samples[first_free..]
             .iter()
             .all(|s| s.applied_force_n == 0.0 && s.flags & encoder_flags::NO_COMMAND != 0)
+    );
+    // The brake holds the stage where the daemon left it (to within the 1 nm noise).
+    let held = samples[first_free].position_m;
+    assert!(
+        samples[first_free..]
+            .iter()
+            .all(|s| (s.position_m - held).abs() < 1e-7),
+        "the braked stage moved"
     );
     let waited_ns = first.timestamp_ns - last.timestamp_ns;
     let timeout_ns = timeout_cycles * 200_000;
