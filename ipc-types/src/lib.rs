@@ -14,7 +14,7 @@ pub mod services;
 pub use services::{IpcError, Topic};
 
 /// Version of the wire protocol: bumped whenever a message or a service's meaning changes.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Longest axis name, bytes.
 pub const MAX_AXIS_LEN: usize = 32;
@@ -178,6 +178,15 @@ pub struct TraceSample {
     pub flags: u32,
 }
 
+impl TraceSample {
+    /// Whether this record replaces `earlier` for one-record-per-cycle readers: a tick
+    /// without a sample is traced (flagged `BAD_SAMPLE`) for the cycle it waited for, and
+    /// that cycle is traced again when its late sample arrives and the law runs on it.
+    pub fn supersedes(&self, earlier: &TraceSample) -> bool {
+        self.cycle == earlier.cycle && earlier.flags & trace_flags::BAD_SAMPLE != 0
+    }
+}
+
 /// The daemon's state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
@@ -326,6 +335,9 @@ pub struct StatusSample {
     pub non_finite: u64,
     /// Cycles with a stale external setpoint.
     pub stale_setpoints: u64,
+    /// Trace samples the loop could not queue because the trace thread fell behind: lost
+    /// before any subscriber could see them.
+    pub trace_dropped: u64,
     /// Heap allocations made by the loop thread since the loop started (should stay 0).
     pub loop_allocations: u64,
     /// Wake-up latency: actual wake-up minus the deadline (realtime clock) or sample arrival

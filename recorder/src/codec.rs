@@ -212,6 +212,7 @@ json_struct!(StatusSample {
     out_of_sequence,
     non_finite,
     stale_setpoints,
+    trace_dropped,
     loop_allocations,
     latency,
     compute,
@@ -579,6 +580,7 @@ mod tests {
             out_of_sequence: 0,
             non_finite: 0,
             stale_setpoints: 0,
+            trace_dropped: 0,
             loop_allocations: 0,
             latency: DurationStats {
                 count: 5,

@@ -408,6 +408,7 @@ fn status_sample(shared: &Shared, id: &Identity, allocs: u64) -> StatusSample {
         out_of_sequence: t.out_of_sequence.load(Ordering::Relaxed),
         non_finite: t.non_finite.load(Ordering::Relaxed),
         stale_setpoints: t.stale_setpoints.load(Ordering::Relaxed),
+        trace_dropped: t.trace_dropped.load(Ordering::Relaxed),
         loop_allocations: allocs,
         latency: t.latency.stats(),
         compute: t.compute.stats(),

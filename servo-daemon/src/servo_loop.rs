@@ -438,7 +438,10 @@ impl Servo {
     }
 }
 
-/// Cycles of start-up before the allocation counter is armed.
+/// Cycles of start-up, counted from the first encoder sample, before the allocation counter
+/// is armed. From the first sample on, not from the start: iceoryx2 sets up a port's
+/// connection to a new publisher (allocating) on the receiving thread, so a plant that starts
+/// after the daemon is connected by the loop itself.
 pub const WARM_UP_CYCLES: u64 = 1000;
 
 /// Runs the loop until `shared.stop` is set, then outputs the safe command.
@@ -449,6 +452,8 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
         next_deadline += period_ns;
     }
     let mut cycles: u64 = 0;
+    // The cycle count at which the allocation counter is armed, once a sample has come.
+    let mut arm_at: Option<u64> = None;
     // Lockstep: (cycle, wake-up time, write time) of the last command an Enabled cycle wrote.
     let mut sent: Option<(u64, u64, u64)> = None;
     while !shared.stop.load(Ordering::Relaxed) {
@@ -543,7 +548,10 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
         }
         // 5. Statistics.
         cycles += 1;
-        if cycles == WARM_UP_CYCLES {
+        if sample.is_some() && arm_at.is_none() {
+            arm_at = Some(cycles + WARM_UP_CYCLES);
+        }
+        if arm_at == Some(cycles) {
             // Start-up is over (ports connected to the plant, caches warm): from here on
             // every allocation of this thread is counted and reported.
             crate::alloc::set_loop_thread(true);

@@ -70,6 +70,7 @@ pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 
 /// A daemon config for the wafer stage (ISMC, SMC mode, the wafer-exchange move).
 pub fn ismc_daemon_config(axis: &str, extra_rt: &str, max_bad_cycles: u32) -> String {
+    let loop_setup = loop_setup(extra_rt, max_bad_cycles);
     format!(
         r#"axis = "{axis}"
 rate_hz = 5000.0
@@ -78,14 +79,7 @@ law = "ismc"
 mode = "smc"
 kappa = 40.0
 eps = 0.02
-[realtime]
-lock_memory = false
-{extra_rt}
-[watchdog]
-max_bad_cycles = {max_bad_cycles}
-max_sample_age_us = 50000
-lockstep_timeout_ms = 100
-[limits]
+{loop_setup}[limits]
 position_m = 1.0
 error_m = 0.5
 command_n = 10000.0
@@ -101,8 +95,24 @@ jerk_mps3 = 50.0
     )
 }
 
+/// The `[realtime]` and `[watchdog]` sections every test daemon shares: memory not locked
+/// (the tests run many daemons), `extra_rt` for core and priority, 50 ms sample age.
+fn loop_setup(extra_rt: &str, max_bad_cycles: u32) -> String {
+    format!(
+        r#"[realtime]
+lock_memory = false
+{extra_rt}
+[watchdog]
+max_bad_cycles = {max_bad_cycles}
+max_sample_age_us = 50000
+lockstep_timeout_ms = 100
+"#
+    )
+}
+
 /// A daemon config for the linear-motor stage (PFVSTA, the Fig. 6 gains) at 10 kHz.
 pub fn pfvsta_daemon_config(axis: &str, extra_rt: &str, max_bad_cycles: u32) -> String {
+    let loop_setup = loop_setup(extra_rt, max_bad_cycles);
     format!(
         r#"axis = "{axis}"
 rate_hz = 10000.0
@@ -114,14 +124,7 @@ xi = 0.5
 a = 0.5
 h1 = {{ per_accel = 0.01, base = 40.0 }}
 h2 = {{ per_accel = 0.01, base = 20.0 }}
-[realtime]
-lock_memory = false
-{extra_rt}
-[watchdog]
-max_bad_cycles = {max_bad_cycles}
-max_sample_age_us = 50000
-lockstep_timeout_ms = 100
-[limits]
+{loop_setup}[limits]
 position_m = 1.0
 error_m = 0.05
 command_n = 100.0
@@ -207,6 +210,66 @@ pub fn calm(plant_cfg: String) -> String {
 /// (in lockstep, seconds of plant time).
 pub fn braked(plant_cfg: String) -> String {
     plant_cfg.replace("[stage]\n", "[stage]\nbrake_when_safe = true\n")
+}
+
+/// An emulator and a daemon for one axis, from their config texts (written to `servo.toml`
+/// and `plant.toml` in the axis's scratch directory).
+pub struct Stack {
+    /// The scratch directory: configs and logs.
+    pub dir: PathBuf,
+    /// The plant-emulator.
+    pub plant: Proc,
+    /// The servo-daemon.
+    pub daemon: Proc,
+}
+
+impl Stack {
+    /// Starts the daemon (with `daemon_args` after its `--config`), waits for its status,
+    /// then the plant: a plant that starts alone runs free (no command to wait for), and the
+    /// daemon would then start by skipping to the newest of its samples.
+    pub fn start(axis: &str, daemon_cfg: &str, plant_cfg: &str, daemon_args: &[&str]) -> Stack {
+        let dir = scratch(axis);
+        let dcfg = write(&dir, "servo.toml", daemon_cfg);
+        let pcfg = write(&dir, "plant.toml", plant_cfg);
+        let mut args = vec!["--config", dcfg.to_str().unwrap()];
+        args.extend_from_slice(daemon_args);
+        let daemon = Proc::start("servo-daemon", &args, dir.join("servo.log"));
+        status(axis, Duration::from_secs(10));
+        let plant = Proc::start(
+            "plant-emulator",
+            &["--config", pcfg.to_str().unwrap()],
+            dir.join("plant.log"),
+        );
+        Stack { dir, plant, daemon }
+    }
+
+    /// Shuts the daemon down (its last trace samples go out first; it must exit 0), then
+    /// the plant.
+    pub fn stop(mut self, axis: &str) {
+        command_ok(axis, &["shutdown"]);
+        assert_eq!(
+            self.daemon.wait(Duration::from_secs(10)),
+            Some(0),
+            "{}",
+            self.daemon.log_text()
+        );
+        self.plant.terminate(Duration::from_secs(5));
+    }
+}
+
+/// The wafer stage (−20 N, 1 nm noise, braked while disabled) under the ISMC daemon with a
+/// 50 ms watchdog (longer than this VM's stalls while other builds run), enabled. `rt` is
+/// the loop's `[realtime]` lines; in lockstep the emulator runs at SCHED_OTHER (see [`calm`]).
+pub fn wafer_stack(axis: &str, rt: &str, lockstep: bool) -> Stack {
+    let mut plant_cfg = braked(wafer_plant_config(axis, 100, ""));
+    let mut clock: &[&str] = &[];
+    if lockstep {
+        plant_cfg = calm(plant_cfg);
+        clock = &["--clock", "lockstep"];
+    }
+    let stack = Stack::start(axis, &ismc_daemon_config(axis, rt, 250), &plant_cfg, clock);
+    command_ok(axis, &["enable"]);
+    stack
 }
 
 /// A process started by a test; killed (SIGKILL) when dropped if still running.

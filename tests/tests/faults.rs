@@ -3,46 +3,20 @@
 
 use std::time::Duration;
 
-use ipc_types::{ServoState, command_flags, encoder_flags, trace_flags};
+use ipc_types::{PROTOCOL_VERSION, ServoState, command_flags, encoder_flags, trace_flags};
 use servo_tests::*;
 
 const SECS: fn(u64) -> Duration = Duration::from_secs;
 
-/// Emulator and daemon; `plant` may rework the emulator's config.
-fn start_pair_with(
-    axis: &str,
-    max_bad: u32,
-    plant_timeout: u64,
-    faults: &str,
-    plant: fn(String) -> String,
-) -> (std::path::PathBuf, Proc, Proc) {
-    let dir = scratch(axis);
-    let dcfg = write(&dir, "servo.toml", &ismc_daemon_config(axis, RT, max_bad));
-    let pcfg = write(
-        &dir,
-        "plant.toml",
-        &plant(wafer_plant_config(axis, plant_timeout, faults)),
-    );
-    let plant = Proc::start(
-        "plant-emulator",
-        &["--config", pcfg.to_str().unwrap()],
-        dir.join("plant.log"),
-    );
-    let daemon = Proc::start(
-        "servo-daemon",
-        &["--config", dcfg.to_str().unwrap()],
-        dir.join("servo.log"),
-    );
-    (dir, plant, daemon)
-}
-
-fn start_pair(
-    axis: &str,
-    max_bad: u32,
-    plant_timeout: u64,
-    faults: &str,
-) -> (std::path::PathBuf, Proc, Proc) {
-    start_pair_with(axis, max_bad, plant_timeout, faults, |c| c)
+/// Emulator (with `plant_cfg`) and the ISMC daemon at SCHED_FIFO with `max_bad` cycles of
+/// bad samples allowed.
+fn start_pair(axis: &str, max_bad: u32, plant_cfg: String) -> Stack {
+    Stack::start(
+        axis,
+        &ismc_daemon_config(axis, RT, max_bad),
+        &plant_cfg,
+        &[],
+    )
 }
 
 #[test]
@@ -51,7 +25,11 @@ fn kill_emulator_faults_daemon_within_watchdog_and_reset_recovers() {
     let axis = axis("kill-plant");
     let max_bad = 250; // 50 ms: longer than this VM's stalls (≈ 20 ms seen)
     let rec = record_trace(&axis);
-    let (dir, mut plant, _daemon) = start_pair(&axis, max_bad, 250, "");
+    let Stack {
+        dir,
+        mut plant,
+        daemon: _daemon,
+    } = start_pair(&axis, max_bad, wafer_plant_config(&axis, 250, ""));
     command_ok(&axis, &["enable"]);
     command_ok(&axis, &["move", "--to", "0.05", "--profile", "slow"]);
     std::thread::sleep(Duration::from_millis(300));
@@ -112,7 +90,15 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
     let rec = record_encoder(&axis);
     // Braked: the dead daemon's stage holds still (under −20 N it would otherwise drift past
     // the position limit before a new daemon, started seconds later on a loaded VM, enables).
-    let (dir, plant, mut daemon) = start_pair_with(&axis, 250, timeout_cycles, "", braked);
+    let Stack {
+        dir,
+        plant,
+        mut daemon,
+    } = start_pair(
+        &axis,
+        250,
+        braked(wafer_plant_config(&axis, timeout_cycles, "")),
+    );
     command_ok(&axis, &["enable"]);
     command_ok(&axis, &["move", "--to", "0.05", "--profile", "slow"]);
     std::thread::sleep(Duration::from_millis(300));
@@ -176,8 +162,8 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
 fn second_daemon_for_an_axis_refuses_to_start() {
     let _rt = realtime_turn();
     let axis = axis("second");
-    let (dir, _plant, _daemon) = start_pair(&axis, 250, 250, "");
-    status(&axis, SECS(10));
+    let stack = start_pair(&axis, 250, wafer_plant_config(&axis, 250, ""));
+    let dir = &stack.dir;
     let out = run(
         "servo-daemon",
         &["--config", dir.join("servo.toml").to_str().unwrap()],
@@ -193,7 +179,7 @@ fn injected_fault_faults_daemon(name: &str, kind: &str, cause: &str) {
     let axis = axis(name);
     // The fault starts 2 s after the emulator and lasts longer than the watchdog allows.
     let fault = format!("[[fault]]\nkind = \"{kind}\"\nfrom_cycle = 10000\ncycles = 500\n");
-    let (_dir, _plant, _daemon) = start_pair(&axis, 250, 250, &fault);
+    let _stack = start_pair(&axis, 250, wafer_plant_config(&axis, 250, &fault));
     command_ok(&axis, &["enable"]);
     let st = wait_status(&axis, SECS(15), "the daemon to fault", |s| {
         s["state"] == "faulted"
@@ -223,8 +209,8 @@ fn out_of_sequence_sample_faults_daemon() {
 fn protocol_version_mismatch_is_refused() {
     let _rt = realtime_turn();
     let axis = axis("proto");
-    let (dir, _plant, _daemon) = start_pair(&axis, 250, 250, "");
-    status(&axis, SECS(10));
+    let stack = start_pair(&axis, 250, wafer_plant_config(&axis, 250, ""));
+    let dir = &stack.dir;
     let out = run(
         "plant-emulator",
         &[
@@ -238,7 +224,9 @@ fn protocol_version_mismatch_is_refused() {
     assert!(!out.status.success());
     assert!(err.contains("protocol version mismatch"), "{err}");
     assert!(
-        err.contains("it speaks version 1, this process speaks 99"),
+        err.contains(&format!(
+            "it speaks version {PROTOCOL_VERSION}, this process speaks 99"
+        )),
         "{err}"
     );
     assert_eq!(err.trim().lines().count(), 1, "{err}");

@@ -18,22 +18,11 @@ fn gains_json(axis: &str) -> serde_json::Value {
 #[test]
 fn gains_set_takes_effect_at_a_cycle_boundary_and_bad_gains_are_refused() {
     let axis = axis("gains-live");
-    let dir = scratch(&axis);
-    let dcfg = write(
-        &dir,
-        "servo.toml",
+    let stack = Stack::start(
+        &axis,
         &(ismc_daemon_config(&axis, RT, 5000) + ENVELOPE),
-    );
-    let pcfg = write(&dir, "plant.toml", &wafer_plant_config(&axis, 1000, ""));
-    let _plant = Proc::start(
-        "plant-emulator",
-        &["--config", pcfg.to_str().unwrap()],
-        dir.join("plant.log"),
-    );
-    let mut daemon = Proc::start(
-        "servo-daemon",
-        &["--config", dcfg.to_str().unwrap()],
-        dir.join("servo.log"),
+        &wafer_plant_config(&axis, 1000, ""),
+        &[],
     );
     command_ok(&axis, &["enable"]);
     let before = gains_json(&axis);
@@ -141,11 +130,5 @@ fn gains_set_takes_effect_at_a_cycle_boundary_and_bad_gains_are_refused() {
         (Some(100.0), Some(0.005), Some(1))
     );
 
-    command_ok(&axis, &["shutdown"]);
-    assert_eq!(
-        daemon.wait(Duration::from_secs(10)),
-        Some(0),
-        "{}",
-        daemon.log_text()
-    );
+    stack.stop(&axis);
 }

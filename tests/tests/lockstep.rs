@@ -28,32 +28,14 @@ fn run_over_ipc(
     target_m: f64,
     settle_cycles: u64,
 ) -> (Vec<TraceSample>, u64, u64, serde_json::Value) {
-    let dir = scratch(axis);
-    let dcfg = write(&dir, "servo.toml", daemon_cfg);
-    let pcfg = write(&dir, "plant.toml", plant_cfg);
     let rec = record_trace(axis);
-    let _plant = Proc::start(
-        "plant-emulator",
-        &["--config", pcfg.to_str().unwrap()],
-        dir.join("plant.log"),
-    );
-    let mut daemon = Proc::start(
-        "servo-daemon",
-        &["--config", dcfg.to_str().unwrap(), "--clock", "lockstep"],
-        dir.join("servo.log"),
-    );
+    let stack = Stack::start(axis, daemon_cfg, plant_cfg, &["--clock", "lockstep"]);
     let ke = cycle_in(&command_ok(axis, &["enable"]));
     let km = cycle_in(&command_ok(axis, &["move", "--to", &target_m.to_string()]));
     let st = wait_status(axis, Duration::from_secs(60), "the move to settle", |s| {
         s["cycle"].as_u64().unwrap_or(0) > km + settle_cycles
     });
-    command_ok(axis, &["shutdown"]);
-    assert_eq!(
-        daemon.wait(Duration::from_secs(10)),
-        Some(0),
-        "daemon exit; log:\n{}",
-        daemon.log_text()
-    );
+    stack.stop(axis);
     let trace = rec.finish();
     (trace, ke, km, st)
 }

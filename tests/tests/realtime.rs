@@ -31,19 +31,7 @@ fn five_second_run(
     rate_hz: f64,
     target_m: f64,
 ) -> serde_json::Value {
-    let dir = scratch(axis);
-    let dcfg = write(&dir, "servo.toml", &daemon_cfg);
-    let pcfg = write(&dir, "plant.toml", &plant_cfg);
-    let _plant = Proc::start(
-        "plant-emulator",
-        &["--config", pcfg.to_str().unwrap()],
-        dir.join("plant.log"),
-    );
-    let mut daemon = Proc::start(
-        "servo-daemon",
-        &["--config", dcfg.to_str().unwrap()],
-        dir.join("servo.log"),
-    );
+    let stack = Stack::start(axis, &daemon_cfg, &plant_cfg, &[]);
     let t0 = Instant::now();
     command_ok(axis, &["enable"]);
     command_ok(axis, &["move", "--to", &target_m.to_string()]);
@@ -51,13 +39,7 @@ fn five_second_run(
     command_ok(axis, &["move", "--to", "0"]);
     std::thread::sleep(Duration::from_secs(5).saturating_sub(t0.elapsed()));
     let st = status(axis, Duration::from_secs(5));
-    command_ok(axis, &["shutdown"]);
-    assert_eq!(
-        daemon.wait(Duration::from_secs(10)),
-        Some(0),
-        "{}",
-        daemon.log_text()
-    );
+    stack.stop(axis);
     assert_eq!(st["state"], "enabled", "{st}");
     assert_eq!(st["rate_hz"], rate_hz);
     let cycles = st["cycles"].as_u64().unwrap();
@@ -141,19 +123,13 @@ fn loop_thread_makes_only_clock_and_ipc_syscalls() {
         "strace is needed (apt-get install -y strace; .ci/run installs it)"
     );
     let axis = axis("syscalls");
-    let dir = scratch(&axis);
-    let dcfg = write(&dir, "servo.toml", &ismc_daemon_config(&axis, "", 50));
-    let pcfg = write(&dir, "plant.toml", &wafer_plant_config(&axis, 100, ""));
-    let _plant = Proc::start(
-        "plant-emulator",
-        &["--config", pcfg.to_str().unwrap()],
-        dir.join("plant.log"),
+    let stack = Stack::start(
+        &axis,
+        &ismc_daemon_config(&axis, "", 50),
+        &wafer_plant_config(&axis, 100, ""),
+        &[],
     );
-    let daemon = Proc::start(
-        "servo-daemon",
-        &["--config", dcfg.to_str().unwrap()],
-        dir.join("servo.log"),
-    );
+    let (dir, daemon) = (&stack.dir, &stack.daemon);
     command_ok(&axis, &["enable"]);
     command_ok(&axis, &["move", "--to", "0.2"]);
     let tid = loop_tid(daemon.pid());

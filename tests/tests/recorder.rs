@@ -5,66 +5,10 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use ipc_types::TraceSample;
 use servo_tests::*;
-
-/// The tests that run a stack take turns: two cores do not run two stacks and a recorder
-/// each without the realtime one missing its deadlines.
-static STACK: Mutex<()> = Mutex::new(());
-
-fn one_stack() -> std::sync::MutexGuard<'static, ()> {
-    STACK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// A running plant and daemon for `axis`.
-struct Stack {
-    plant: Proc,
-    daemon: Proc,
-}
-
-fn start_stack(axis: &str, dir: &Path, rt: &str, lockstep: bool) -> Stack {
-    // A 50 ms watchdog: longer than the stalls of this VM while other builds run.
-    let dcfg = write(dir, "servo.toml", &ismc_daemon_config(axis, rt, 250));
-    let mut plant_cfg = wafer_plant_config(axis, 100, "");
-    if lockstep {
-        // Disabled, a lockstep loop runs the plant at full speed with zero force: without the
-        // −20 N wafer-exchange force it stays put until the test enables it.
-        plant_cfg = plant_cfg.replace("value = -20.0", "value = 0.0");
-    }
-    let pcfg = write(dir, "plant.toml", &plant_cfg);
-    let mut args = vec!["--config", dcfg.to_str().unwrap()];
-    if lockstep {
-        args.extend(["--clock", "lockstep"]);
-    }
-    // The daemon first: a plant that starts alone runs free (no command to wait for), and
-    // the daemon would then start by skipping to the newest of its samples.
-    let daemon = Proc::start("servo-daemon", &args, dir.join("servo.log"));
-    status(axis, Duration::from_secs(10));
-    let plant = Proc::start(
-        "plant-emulator",
-        &["--config", pcfg.to_str().unwrap()],
-        dir.join("plant.log"),
-    );
-    command_ok(axis, &["enable"]);
-    Stack { plant, daemon }
-}
-
-impl Stack {
-    /// Shuts the daemon down (its last trace samples go out first), then the plant.
-    fn stop(mut self, axis: &str) {
-        command_ok(axis, &["shutdown"]);
-        assert_eq!(
-            self.daemon.wait(Duration::from_secs(10)),
-            Some(0),
-            "{}",
-            self.daemon.log_text()
-        );
-        self.plant.terminate(Duration::from_secs(5));
-    }
-}
 
 /// SIGTERM to the recorder: it must close its file and exit 0.
 fn stop_recorder(mut rec: Proc) {
@@ -190,7 +134,6 @@ fn mcap_python() -> PathBuf {
 #[test]
 fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_exactly() {
     let _rt = realtime_turn();
-    let _turn = one_stack();
     let axis = axis("rec-60s");
     let dir = scratch(&axis);
     let file = dir.join("run.mcap");
@@ -203,7 +146,7 @@ fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_e
         &file,
         &["--daemon-config", dcfg.to_str().unwrap()],
     );
-    let stack = start_stack(&axis, &dir, RT, false);
+    let stack = wafer_stack(&axis, RT, false);
     let t0 = Instant::now();
     let mut to = 0.2;
     while t0.elapsed() < Duration::from_secs(60) {
@@ -295,12 +238,11 @@ fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_e
 #[test]
 fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid() {
     let _rt = realtime_turn();
-    let _turn = one_stack();
     let axis = axis("rec-kill9");
     let dir = scratch(&axis);
     let file = dir.join("cut.mcap");
     let mut rec = start_recorder(&axis, &dir, &file, &[]);
-    let stack = start_stack(&axis, &dir, "", true);
+    let stack = wafer_stack(&axis, "", true);
     // The loop's state does not matter here, only that the streams flow.
     tuner(&axis, &["move", "--to", "0.2"]);
     // A few complete chunks, then the crash.
@@ -375,13 +317,12 @@ fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid()
 #[test]
 fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace() {
     let _rt = realtime_turn();
-    let _turn = one_stack();
     let axis = axis("rec-rot");
     let dir = scratch(&axis);
     let file = dir.join("rot.mcap");
     let live = record_trace(&axis);
     let rec = start_recorder(&axis, &dir, &file, &["--max-size", "1M"]);
-    let stack = start_stack(&axis, &dir, RT, false);
+    let stack = wafer_stack(&axis, RT, false);
     command_ok(&axis, &["move", "--to", "0.2"]);
     std::thread::sleep(Duration::from_secs(2));
     command_ok(&axis, &["gains", "set", "--kappa", "50", "--eps", "0.025"]);

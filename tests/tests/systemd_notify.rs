@@ -48,7 +48,7 @@ fn daemon_sends_ready_and_pings_the_watchdog_only_while_the_loop_advances() {
     let pcfg = write(
         &dir,
         "plant.toml",
-        &wafer_plant_config(&axis, 1000, "").replace("priority = 70\n", ""),
+        &calm(wafer_plant_config(&axis, 1000, "")),
     );
     let sock_path = dir.join("notify.sock");
     let _ = std::fs::remove_file(&sock_path);

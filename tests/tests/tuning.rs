@@ -1,32 +1,9 @@
 //! Self-tuning over IPC: `tuner-client tune` and `sweep` against a lockstep daemon and the
 //! emulated wafer stage, and `tuner-client offline` on the recording of a realtime session.
 
-use std::path::Path;
 use std::time::Duration;
 
 use servo_tests::*;
-
-/// Emulator (braked while disabled, −20 N, 1 nm noise) and daemon for `axis`, enabled.
-fn start(axis: &str, dir: &Path, rt: &str, lockstep: bool) -> (Proc, Proc) {
-    let dcfg = write(dir, "servo.toml", &ismc_daemon_config(axis, rt, 250));
-    let pcfg = write(
-        dir,
-        "plant.toml",
-        &braked(wafer_plant_config(axis, 100, "")),
-    );
-    let mut args = vec!["--config", dcfg.to_str().unwrap()];
-    if lockstep {
-        args.extend(["--clock", "lockstep"]);
-    }
-    let daemon = Proc::start("servo-daemon", &args, dir.join("servo.log"));
-    let plant = Proc::start(
-        "plant-emulator",
-        &["--config", pcfg.to_str().unwrap()],
-        dir.join("plant.log"),
-    );
-    command_ok(axis, &["enable"]);
-    (plant, daemon)
-}
 
 /// `tuner-client --axis AXIS ARGS.. --json`, parsed.
 fn json(axis: &str, args: &[&str]) -> serde_json::Value {
@@ -55,8 +32,8 @@ fn costs(rows: &serde_json::Value, verdict: &str) -> Vec<f64> {
 fn tune_over_ipc_in_lockstep_lowers_the_cost_from_each_start_of_fig5() {
     let _rt = realtime_turn();
     let axis = axis("tune");
-    let dir = scratch(&axis);
-    let (_plant, _daemon) = start(&axis, &dir, "", true);
+    let stack = wafer_stack(&axis, "", true);
+    let dir = &stack.dir;
     let model = control::models::seed000();
     let limit = control::ismc_stability::boundary_layer_gain_limit(
         &model.plant(),
@@ -155,8 +132,8 @@ fn tune_over_ipc_in_lockstep_lowers_the_cost_from_each_start_of_fig5() {
 fn sweep_over_ipc_writes_the_grid_the_paths_and_the_picture() {
     let _rt = realtime_turn();
     let axis = axis("sweep");
-    let dir = scratch(&axis);
-    let (_plant, _daemon) = start(&axis, &dir, "", true);
+    let stack = wafer_stack(&axis, "", true);
+    let dir = &stack.dir;
     let out = dir.join("fig5");
     let o = run(
         "tuner-client",
@@ -212,12 +189,12 @@ fn sweep_over_ipc_writes_the_grid_the_paths_and_the_picture() {
 fn offline_on_the_recording_of_a_realtime_session_gives_the_live_updates_bit_for_bit() {
     let _rt = realtime_turn();
     let axis = axis("offline");
-    let dir = scratch(&axis);
-    let (_plant, _daemon) = start(&axis, &dir, RT, false);
+    let stack = wafer_stack(&axis, RT, false);
+    let dir = &stack.dir;
     let file = dir.join("session.mcap");
     let mut rec = start_recorder(
         &axis,
-        &dir,
+        dir,
         &file,
         &["--daemon-config", dir.join("servo.toml").to_str().unwrap()],
     );
@@ -235,7 +212,7 @@ fn offline_on_the_recording_of_a_realtime_session_gives_the_live_updates_bit_for
     );
     assert_eq!(offline["iterations"], live["iterations"]);
     // Garbage is a clear error, not a panic.
-    let junk = write(&dir, "junk.mcap", "not a recording");
+    let junk = write(dir, "junk.mcap", "not a recording");
     let o = run("tuner-client", &["offline", junk.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(1));
     assert!(

@@ -64,17 +64,10 @@ impl std::fmt::Display for CutError {
     }
 }
 
-/// Whether `later` replaces `earlier` in the trace: in realtime, a tick without a sample is
-/// traced (flagged `BAD_SAMPLE`) for the cycle it waited for, and traced again when the
-/// late sample comes and the law runs on it.
-pub fn supersedes(later: &TraceSample, earlier: &TraceSample) -> bool {
-    later.cycle == earlier.cycle && earlier.flags & ipc_types::trace_flags::BAD_SAMPLE != 0
-}
-
 /// Drops the records that later ones of the same cycle supersede.
 pub fn drop_superseded(samples: &mut Vec<TraceSample>) {
     samples.dedup_by(|later, earlier| {
-        let s = supersedes(later, earlier);
+        let s = later.supersedes(earlier);
         if s {
             *earlier = *later;
         }

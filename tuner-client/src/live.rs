@@ -10,7 +10,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use ipc_types::{GainsRequest, RequestKind, TraceSample};
 
-use crate::experiment::{CutError, Experiment, Measured, Shape, cut, supersedes};
+use crate::experiment::{CutError, Experiment, Measured, Shape, cut};
 use crate::ipc::Axis;
 
 /// Runs of one experiment that lost trace samples before it gives up (a lost run costs
@@ -52,7 +52,7 @@ impl Tap {
             let s = *s.payload();
             if self.collecting && s.cycle >= self.from {
                 match self.buf.last_mut() {
-                    Some(prev) if supersedes(&s, prev) => *prev = s,
+                    Some(prev) if s.supersedes(prev) => *prev = s,
                     _ => {
                         self.expect(s.cycle);
                         self.buf.push(s);

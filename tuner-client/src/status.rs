@@ -43,6 +43,7 @@ fn to_json(axis: &str, s: &StatusSample) -> serde_json::Value {
         "out_of_sequence": s.out_of_sequence,
         "non_finite": s.non_finite,
         "stale_setpoints": s.stale_setpoints,
+        "trace_dropped": s.trace_dropped,
         "loop_allocations": s.loop_allocations,
         "position_m": s.position_m,
         "error_m": s.error_m,
@@ -79,12 +80,13 @@ fn print_text(axis: &str, s: &StatusSample) {
     line("wake-up", &s.latency);
     line("compute", &s.compute);
     println!(
-        "overruns {}  missed {}  late {}  out-of-sequence {}  non-finite {}  loop allocations {}",
+        "overruns {}  missed {}  late {}  out-of-sequence {}  non-finite {}  trace dropped {}  loop allocations {}",
         s.overruns,
         s.missed_samples,
         s.late_samples,
         s.out_of_sequence,
         s.non_finite,
+        s.trace_dropped,
         s.loop_allocations
     );
     println!(
