@@ -9,10 +9,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use control::any_law::IsmcSpec;
+use control::ismc::gradient::{SensitivityModel, gradients_forward, gradients_lifted};
+use control::ismc::wafer_exchange::WaferExchange;
 use control::ismc::{Derivative, IsmcGains, IsmcMode};
-use control::ismc_gradient::{SensitivityModel, gradients_forward, gradients_lifted};
 use control::models::seed000;
-use control::wafer_exchange::WaferExchange;
 
 /// Tracks the heap in use and its peak.
 struct Peak;

@@ -5,11 +5,11 @@
 //! `cargo run --release -p control --example ismc_modes [-- --json]`
 
 use control::any_law::IsmcSpec;
+use control::ismc::stability::boundary_layer_gain_limit;
+use control::ismc::wafer_exchange::{Run, WaferExchange};
 use control::ismc::{Derivative, IsmcMode};
-use control::ismc_stability::boundary_layer_gain_limit;
 use control::lti::loop_margins;
 use control::models::seed000;
-use control::wafer_exchange::{Run, WaferExchange};
 use plotters::prelude::*;
 use serde_json::json;
 

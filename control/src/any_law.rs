@@ -34,7 +34,8 @@ fn default_ff_delay() -> usize {
 
 /// BDF2 by default: with the plain backward difference the loop inside the boundary layer
 /// is unstable above κ/ε ≈ 18.6e3 N·s/m on the seed-000 models, below the paper's own
-/// κ/ε = 2e4 of Fig. 6; BDF2 moves the limit to ≈ 23.2e3 (see `ismc_stability`).
+/// κ/ε = 2e4 of Fig. 6; BDF2 moves the limit to ≈ 23.1e3 ([`crate::ismc::stability`]; a
+/// command 35 µs late brings it below 2e4 again).
 fn default_derivative() -> Derivative {
     Derivative::Bdf2
 }

@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use crate::law::{Law, Setpoint};
-use crate::stage::{Plant, Stage};
+use crate::stage::{DelayedInput, Plant, Stage};
 
 /// Every signal of a run, one entry per sample.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -46,15 +46,37 @@ impl Trace {
 pub fn simulate<P: Plant, L: Law + ?Sized>(
     stage: &mut Stage<P>,
     law: &mut L,
+    setpoint: impl FnMut(u64) -> Setpoint,
+    n: usize,
+) -> Trace {
+    run(stage, law, setpoint, n, |s, u| s.apply(u))
+}
+
+/// [`simulate`] with every command reaching the plant `delay_s` after its sample
+/// ([`Stage::apply_delayed`]): the loop as a real-time host with a fixed latency runs it.
+pub fn simulate_delayed<P: DelayedInput, L: Law + ?Sized>(
+    stage: &mut Stage<P>,
+    law: &mut L,
+    setpoint: impl FnMut(u64) -> Setpoint,
+    n: usize,
+    delay_s: f64,
+) -> Trace {
+    run(stage, law, setpoint, n, |s, u| s.apply_delayed(u, delay_s))
+}
+
+fn run<P: Plant, L: Law + ?Sized>(
+    stage: &mut Stage<P>,
+    law: &mut L,
     mut setpoint: impl FnMut(u64) -> Setpoint,
     n: usize,
+    mut apply: impl FnMut(&mut Stage<P>, f64),
 ) -> Trace {
     let mut tr = Trace::default();
     for _ in 0..n {
         let m = stage.measure();
         let sp = setpoint(m.k);
         let out = law.step(&sp, m.measured_m);
-        stage.apply(out.u_n);
+        apply(stage, out.u_n);
         tr.t_s.push(m.t_s);
         tr.r_m.push(sp.position_m);
         tr.v_mps.push(sp.velocity_mps);

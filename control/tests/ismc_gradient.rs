@@ -2,12 +2,12 @@
 //! of the simulated error.
 
 use control::any_law::IsmcSpec;
-use control::ismc::{Derivative, IsmcMode};
-use control::ismc_gradient::{
+use control::ismc::gradient::{
     ErrorGradients, SensitivityModel, gradients_forward, gradients_lifted,
 };
+use control::ismc::wafer_exchange::{Run, WaferExchange};
+use control::ismc::{Derivative, IsmcMode};
 use control::models::seed000;
-use control::wafer_exchange::{Run, WaferExchange};
 
 fn experiment() -> WaferExchange {
     // A shorter rest keeps the lifted matrices small; the sensitivities settle within it.

@@ -5,11 +5,11 @@
 mod alloc_counter;
 
 use control::any_law::IsmcSpec;
+use control::ismc::wafer_exchange::WaferExchange;
 use control::ismc::{Derivative, Ismc, IsmcGains, IsmcMode, IsmcParams};
 use control::law::{Law, Setpoint};
 use control::lti::FixedSs;
 use control::models::seed000;
-use control::wafer_exchange::WaferExchange;
 use nalgebra::{RowSVector, SMatrix, SVector};
 
 /// A law small enough to follow by hand: ΔT = 0.5 s, m = 2 kg (γ = 0.5), and C_fb a pure
@@ -165,6 +165,13 @@ fn invalid_gains_are_refused() {
     assert!(IsmcGains::new(100.0, 0.0).is_err());
     assert!(IsmcGains::new(100.0, f64::INFINITY).is_err());
     assert!(IsmcGains::new(0.0, 0.005).is_ok());
+}
+
+#[test]
+fn negative_zero_kappa_is_zero() {
+    let g = IsmcGains::new(-0.0, 0.005).unwrap();
+    assert!(g.kappa().is_sign_positive(), "kappa {}", g.kappa());
+    assert_eq!(format!("{}", g.kappa()), "0");
 }
 
 #[test]

@@ -1,8 +1,8 @@
 //! Gauss-Newton updates on problems whose answer is known, and the tuner's accept/reject logic.
 
 use control::ismc::IsmcGains;
-use control::ismc_gradient::ErrorGradients;
-use control::self_tuning::{GainBounds, SelfTuner, StepKind, TunerConfig, Verdict, update};
+use control::ismc::gradient::ErrorGradients;
+use control::ismc::self_tuning::{GainBounds, SelfTuner, StepKind, TunerConfig, Verdict, update};
 
 /// e(p) = e0 + P (p − p0) exactly, so the least-squares optimum is known.
 struct Linear {
@@ -27,7 +27,9 @@ impl Linear {
     fn error(&self, g: IsmcGains) -> Vec<f64> {
         (0..self.e0.len())
             .map(|i| {
-                self.e0[i] + self.pk[i] * (g.kappa - self.p0[0]) + self.pe[i] * (g.eps - self.p0[1])
+                self.e0[i]
+                    + self.pk[i] * (g.kappa() - self.p0[0])
+                    + self.pe[i] * (g.eps() - self.p0[1])
             })
             .collect()
     }
@@ -61,10 +63,7 @@ fn wide_open() -> TunerConfig {
 #[test]
 fn full_gauss_newton_step_lands_on_the_least_squares_optimum() {
     let lin = Linear::new();
-    let g0 = IsmcGains {
-        kappa: 100.0,
-        eps: 0.005,
-    };
+    let g0 = IsmcGains::new(100.0, 0.005).expect("gains");
     let up = update(g0, &lin.error(g0), &lin.grads(), 1.0, &wide_open());
     assert_eq!(up.kind, StepKind::GaussNewton);
     // At the optimum the residual is orthogonal to both gradient columns.
@@ -79,17 +78,14 @@ fn full_gauss_newton_step_lands_on_the_least_squares_optimum() {
 #[test]
 fn damped_step_goes_downhill_by_beta_of_the_way() {
     let lin = Linear::new();
-    let g0 = IsmcGains {
-        kappa: 100.0,
-        eps: 0.005,
-    };
+    let g0 = IsmcGains::new(100.0, 0.005).expect("gains");
     let full = update(g0, &lin.error(g0), &lin.grads(), 1.0, &wide_open()).gains;
     let damped = update(g0, &lin.error(g0), &lin.grads(), 0.4, &wide_open()).gains;
     assert!(
-        (damped.kappa - (g0.kappa + 0.4 * (full.kappa - g0.kappa))).abs()
-            < 1e-9 * full.kappa.abs().max(1.0)
+        (damped.kappa() - (g0.kappa() + 0.4 * (full.kappa() - g0.kappa()))).abs()
+            < 1e-9 * full.kappa().abs().max(1.0)
     );
-    assert!((damped.eps - (g0.eps + 0.4 * (full.eps - g0.eps))).abs() < 1e-12);
+    assert!((damped.eps() - (g0.eps() + 0.4 * (full.eps() - g0.eps()))).abs() < 1e-12);
     assert!(
         lin.cost(damped) < lin.cost(g0),
         "the corrected (24) must not step uphill"
@@ -100,27 +96,21 @@ fn damped_step_goes_downhill_by_beta_of_the_way() {
 fn parallel_gradients_fall_back_to_levenberg_marquardt() {
     // Only κ/ε matters: ∂e/∂ε = −(κ/ε)·∂e/∂κ, the columns are parallel and PᵀP singular.
     let lin = Linear::new();
-    let g0 = IsmcGains {
-        kappa: 100.0,
-        eps: 0.005,
-    };
+    let g0 = IsmcGains::new(100.0, 0.005).expect("gains");
     let grads = ErrorGradients {
         de_dkappa: lin.pk.clone(),
         de_deps: lin.pk.iter().map(|x| -x * 100.0 / 0.005).collect(),
     };
     let up = update(g0, &lin.error(g0), &grads, 0.4, &TunerConfig::default());
     assert_eq!(up.kind, StepKind::LevenbergMarquardt);
-    assert!(up.gains.kappa.is_finite() && up.gains.eps.is_finite());
+    assert!(up.gains.kappa().is_finite() && up.gains.eps().is_finite());
     assert_ne!(up.gains, g0);
 }
 
 #[test]
 fn steps_stay_inside_the_bounds_and_hold_the_bound_coordinate() {
     let lin = Linear::new();
-    let g0 = IsmcGains {
-        kappa: 100.0,
-        eps: 0.005,
-    };
+    let g0 = IsmcGains::new(100.0, 0.005).expect("gains");
     let bounds = GainBounds {
         kappa_min: 0.0,
         kappa_max: 101.0,
@@ -133,17 +123,14 @@ fn steps_stay_inside_the_bounds_and_hold_the_bound_coordinate() {
     };
     let free = update(g0, &lin.error(g0), &lin.grads(), 1.0, &wide_open()).gains;
     assert!(
-        free.kappa > 101.0,
+        free.kappa() > 101.0,
         "the test needs an unconstrained optimum past the bound: {free:?}"
     );
     let up = update(g0, &lin.error(g0), &lin.grads(), 1.0, &cfg).gains;
-    assert_eq!(up.kappa, 101.0);
+    assert_eq!(up.kappa(), 101.0);
     // ε is the 1-D least-squares optimum with κ held at the bound.
     let better = |de: f64| {
-        lin.cost(IsmcGains {
-            eps: up.eps + de,
-            ..up
-        }) >= lin.cost(up)
+        lin.cost(IsmcGains::new(up.kappa(), up.eps() + de).expect("gains")) >= lin.cost(up)
     };
     assert!(better(1e-6) && better(-1e-6));
 }
@@ -156,10 +143,7 @@ fn a_worse_experiment_is_rejected_and_beta_halved_from_the_best() {
         max_relative_step: f64::INFINITY,
         ..wide_open()
     });
-    let g0 = IsmcGains {
-        kappa: 100.0,
-        eps: 0.005,
-    };
+    let g0 = IsmcGains::new(100.0, 0.005).expect("gains");
     let first = tuner.observe(g0, &lin.error(g0), lin.grads());
     assert_eq!(first.verdict, Verdict::Accepted);
     // Pretend the proposed experiment came out worse than the first.
@@ -169,5 +153,7 @@ fn a_worse_experiment_is_rejected_and_beta_halved_from_the_best() {
     assert_eq!(second.beta, 0.25);
     assert_eq!(tuner.best().unwrap().0, g0);
     // Half the step from the same best point.
-    assert!(((second.next.kappa - g0.kappa) - 0.5 * (first.next.kappa - g0.kappa)).abs() < 1e-9);
+    assert!(
+        ((second.next.kappa() - g0.kappa()) - 0.5 * (first.next.kappa() - g0.kappa())).abs() < 1e-9
+    );
 }

@@ -3,9 +3,9 @@
 //! the plain backward difference.
 
 use control::any_law::IsmcSpec;
+use control::ismc::wafer_exchange::{Run, WaferExchange};
 use control::ismc::{Derivative, IsmcMode};
 use control::models::seed000;
-use control::wafer_exchange::{Run, WaferExchange};
 
 fn run(mode: IsmcMode, derivative: Derivative) -> Run {
     let model = seed000();

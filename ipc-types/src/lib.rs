@@ -9,12 +9,16 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+#[macro_use]
+mod wire_enum;
 pub mod services;
 
-pub use services::{IpcError, Topic};
+pub use wire_enum::UnknownValue;
+
+pub use services::{AxisPorts, IpcError, Topic};
 
 /// Version of the wire protocol: bumped whenever a message or a service's meaning changes.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// Longest axis name, bytes.
 pub const MAX_AXIS_LEN: usize = 32;
@@ -42,12 +46,21 @@ pub fn validate_axis(axis: &str) -> Result<(), String> {
 /// Writes `s` into a fixed, NUL-padded byte field, cut at a character boundary if too long.
 pub fn put_str(field: &mut [u8], s: &str) {
     field.fill(0);
-    let mut n = s.len().min(field.len());
+    if s.len() <= field.len() {
+        field[..s.len()].copy_from_slice(s.as_bytes());
+        return;
+    }
+    // Cut: say so with a trailing "…", so a reader knows to look for the rest.
+    let mut n = field.len() - CUT.len();
     while !s.is_char_boundary(n) {
         n -= 1;
     }
     field[..n].copy_from_slice(&s.as_bytes()[..n]);
+    field[n..n + CUT.len()].copy_from_slice(CUT.as_bytes());
 }
+
+/// What [`put_str`] ends a cut text with.
+pub const CUT: &str = "…";
 
 /// Reads a fixed, NUL-padded byte field written by [`put_str`].
 pub fn get_str(field: &[u8]) -> &str {
@@ -138,6 +151,10 @@ pub mod trace_flags {
     pub const BAD_SAMPLE: u32 = 4;
     /// The loop woke up after its deadline (realtime clock).
     pub const OVERRUN: u32 = 8;
+    /// The loop never saw this cycle: the plant's next sample was already there when it
+    /// read. The law was stepped on the position interpolated to it; no command went out
+    /// (the plant held the last one).
+    pub const MISSED: u32 = 16;
 }
 
 /// Every signal of one cycle of the loop, published by the daemon each cycle.
@@ -176,6 +193,12 @@ pub struct TraceSample {
     pub state: u32,
     /// [`trace_flags`].
     pub flags: u32,
+    /// From the sample's latch (its stamp) to the loop's wake-up, ns (saturating; 0 without
+    /// a sample).
+    pub wake_ns: u32,
+    /// From the sample's latch to the command being written, ns: the delay d_k the plant
+    /// side feels the command with (saturating; 0 when no command went out).
+    pub command_delay_ns: u32,
 }
 
 impl TraceSample {
@@ -187,95 +210,41 @@ impl TraceSample {
     }
 }
 
-/// The daemon's state.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum ServoState {
-    /// The safe command is output; the law does not run.
-    Disabled = 0,
-    /// The law runs.
-    Enabled = 1,
-    /// A watchdog or limit tripped: the safe command is output until a reset.
-    Faulted = 2,
-}
-
-impl ServoState {
-    /// From its number; unknown numbers read as Faulted.
-    pub fn from_u32(v: u32) -> Self {
-        match v {
-            0 => Self::Disabled,
-            1 => Self::Enabled,
-            _ => Self::Faulted,
-        }
-    }
-
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Disabled => "disabled",
-            Self::Enabled => "enabled",
-            Self::Faulted => "faulted",
-        }
+wire_enum! {
+    /// The daemon's state.
+    pub enum ServoState {
+        /// The safe command is output; the law does not run.
+        Disabled = 0 => "disabled",
+        /// The law runs.
+        Enabled = 1 => "enabled",
+        /// A watchdog or limit tripped: the safe command is output until a reset.
+        Faulted = 2 => "faulted",
     }
 }
 
-/// Why the daemon faulted.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum FaultCause {
-    /// No fault.
-    None = 0,
-    /// Encoder samples did not arrive.
-    MissingSamples = 1,
-    /// Encoder samples arrived too old.
-    StaleSamples = 2,
-    /// Encoder samples had the wrong cycle number.
-    OutOfSequence = 3,
-    /// Encoder samples were NaN or infinite.
-    NonFiniteSample = 4,
-    /// The measured position left the allowed range.
-    PositionLimit = 5,
-    /// The tracking error exceeded its limit.
-    ErrorLimit = 6,
-    /// The law asked for more force than allowed.
-    CommandLimit = 7,
-    /// The law's output was NaN or infinite.
-    NonFiniteCommand = 8,
-    /// The external setpoint stream stopped or went stale.
-    StaleSetpoint = 9,
-}
-
-impl FaultCause {
-    /// From its number.
-    pub fn from_u32(v: u32) -> Self {
-        match v {
-            1 => Self::MissingSamples,
-            2 => Self::StaleSamples,
-            3 => Self::OutOfSequence,
-            4 => Self::NonFiniteSample,
-            5 => Self::PositionLimit,
-            6 => Self::ErrorLimit,
-            7 => Self::CommandLimit,
-            8 => Self::NonFiniteCommand,
-            9 => Self::StaleSetpoint,
-            _ => Self::None,
-        }
-    }
-
-    /// A short name for status lines.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::MissingSamples => "missing encoder samples",
-            Self::StaleSamples => "stale encoder samples",
-            Self::OutOfSequence => "out-of-sequence encoder samples",
-            Self::NonFiniteSample => "non-finite encoder samples",
-            Self::PositionLimit => "position limit",
-            Self::ErrorLimit => "tracking error limit",
-            Self::CommandLimit => "command limit",
-            Self::NonFiniteCommand => "non-finite command",
-            Self::StaleSetpoint => "stale external setpoint",
-        }
+wire_enum! {
+    /// Why the daemon faulted.
+    pub enum FaultCause {
+        /// No fault.
+        None = 0 => "none",
+        /// Encoder samples did not arrive.
+        MissingSamples = 1 => "missing encoder samples",
+        /// Encoder samples arrived too old.
+        StaleSamples = 2 => "stale encoder samples",
+        /// Encoder samples had the wrong cycle number.
+        OutOfSequence = 3 => "out-of-sequence encoder samples",
+        /// Encoder samples were NaN or infinite.
+        NonFiniteSample = 4 => "non-finite encoder samples",
+        /// The measured position left the allowed range.
+        PositionLimit = 5 => "position limit",
+        /// The tracking error exceeded its limit.
+        ErrorLimit = 6 => "tracking error limit",
+        /// The law asked for more force than allowed.
+        CommandLimit = 7 => "command limit",
+        /// The law's output was NaN or infinite.
+        NonFiniteCommand = 8 => "non-finite command",
+        /// The external setpoint stream stopped or went stale.
+        StaleSetpoint = 9 => "stale external setpoint",
     }
 }
 
@@ -340,11 +309,16 @@ pub struct StatusSample {
     pub trace_dropped: u64,
     /// Heap allocations made by the loop thread since the loop started (should stay 0).
     pub loop_allocations: u64,
-    /// Wake-up latency: actual wake-up minus the deadline (realtime clock) or sample arrival
-    /// to wake-up (lockstep).
+    /// Wake-up latency: actual wake-up minus the tick (own timer), or the sample's latch to
+    /// the wake-up (following the plant, lockstep).
     pub latency: DurationStats,
     /// Compute time from wake-up to the command being published.
     pub compute: DurationStats,
+    /// From a sample's latch to its command being written (the delay the plant feels).
+    pub command_delay: DurationStats,
+    /// Commands written more than a period after their sample's latch: late, applied by
+    /// the plant one period on.
+    pub late_commands: u64,
     /// Last measured position, m.
     pub position_m: f64,
     /// Last tracking error, m.
@@ -353,44 +327,105 @@ pub struct StatusSample {
     pub command_n: f64,
     /// 1 if the loop thread got SCHED_FIFO, its core and locked memory.
     pub realtime_ok: u32,
-    /// 0 realtime, 1 lockstep.
+    /// [`ClockKind`] of the loop.
     pub clock: u32,
-    /// The law's name, NUL-padded.
-    pub law: [u8; 32],
+    /// 1 while the gains in force are past the κ/ε stability bound (set with an override).
+    pub gains_past_limit: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// [`LawKind`] of the law that runs.
+    pub law: u32,
+    /// [`LawMode`] of ISMC (`None` for the other laws).
+    pub law_mode: u32,
     /// Detail of the last fault, NUL-padded text.
     pub fault_detail: [u8; 96],
 }
 
-/// What a control request asks for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum RequestKind {
-    /// Report the state (the reply carries it).
-    Status = 0,
-    /// Disabled → Enabled.
-    Enable = 1,
-    /// Enabled → Disabled.
-    Disable = 2,
-    /// Start a move to `target_m` with the named profile.
-    Move = 3,
-    /// Faulted → Disabled.
-    ResetFault = 4,
-    /// Output the safe command and exit.
-    Shutdown = 5,
+wire_enum! {
+    /// What paces the loop, on its status.
+    pub enum ClockKind {
+        /// Its own absolute-time timer (I/O that the loop polls).
+        Timer = 0 => "timer",
+        /// Each sample, as fast as the plant answers (bit-identical runs).
+        Lockstep = 1 => "lockstep",
+        /// The plant's samples: the plant side owns the clock (hardware's way).
+        Plant = 2 => "plant",
+    }
 }
 
-impl RequestKind {
-    /// From its number.
-    pub fn from_u32(v: u32) -> Option<Self> {
-        Some(match v {
-            0 => Self::Status,
-            1 => Self::Enable,
-            2 => Self::Disable,
-            3 => Self::Move,
-            4 => Self::ResetFault,
-            5 => Self::Shutdown,
-            _ => return None,
-        })
+wire_enum! {
+    /// The law a daemon runs, on its status.
+    pub enum LawKind {
+        /// Integral sliding mode control (seed 000).
+        Ismc = 1 => "ismc",
+        /// Constant-gain super-twisting (seed 002).
+        Cgsta = 2 => "cgsta",
+        /// Linear variable-gain super-twisting (seed 002).
+        Lvgsta = 3 => "lvgsta",
+        /// Fractional constant-gain super-twisting (seed 002).
+        Fcgsta = 4 => "fcgsta",
+        /// Practical fractional variable-gain super-twisting (seed 002).
+        Pfvsta = 5 => "pfvsta",
+        /// PFVSTA without the feedforward (seed 002).
+        Ifvsta = 6 => "ifvsta",
+        /// Variable-gain PID (seed 002).
+        Vgpid = 7 => "vgpid",
+    }
+}
+
+wire_enum! {
+    /// The switching part of ISMC that runs (seed 000, Fig. 6), on the status.
+    pub enum LawMode {
+        /// Not ISMC.
+        None = 0 => "none",
+        /// Switching off: the loop-shaped PD alone.
+        Pd = 1 => "pd",
+        /// κσ/ε everywhere.
+        Pid = 2 => "pid",
+        /// The saturated integrator.
+        Smc = 3 => "smc",
+    }
+}
+
+/// The law as people write it: `ismc-smc`, `pfvsta`.
+pub fn law_name(kind: LawKind, mode: LawMode) -> String {
+    match mode {
+        LawMode::None => kind.name().to_string(),
+        m => format!("{kind}-{m}"),
+    }
+}
+
+impl StatusSample {
+    /// The law that runs and its mode.
+    pub fn law(&self) -> Result<(LawKind, LawMode), UnknownValue> {
+        Ok((
+            LawKind::try_from(self.law)?,
+            LawMode::try_from(self.law_mode)?,
+        ))
+    }
+
+    /// [`law_name`] of the law that runs; `unknown` for numbers of another build.
+    pub fn law_name(&self) -> String {
+        self.law()
+            .map_or_else(|_| "unknown".into(), |(k, m)| law_name(k, m))
+    }
+}
+
+wire_enum! {
+    /// What a control request asks for.
+    pub enum RequestKind {
+        /// Report the state (the reply carries it).
+        Status = 0 => "status",
+        /// Disabled → Enabled.
+        Enable = 1 => "enable",
+        /// Enabled → Disabled.
+        Disable = 2 => "disable",
+        /// Start a move to `target_m` with the named profile.
+        Move = 3 => "move",
+        /// Faulted → Disabled.
+        ResetFault = 4 => "reset",
+        /// Output the safe command and exit.
+        Shutdown = 5 => "shutdown",
     }
 }
 
@@ -448,14 +483,14 @@ pub struct ControlReply {
     pub message: [u8; 120],
 }
 
-/// What a gains request asks for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum GainsOp {
-    /// Report the gains in force.
-    Get = 0,
-    /// Replace them at the next cycle boundary.
-    Set = 1,
+wire_enum! {
+    /// What a gains request asks for.
+    pub enum GainsOp {
+        /// Report the gains in force.
+        Get = 0 => "get",
+        /// Replace them at the next cycle boundary.
+        Set = 1 => "set",
+    }
 }
 
 /// A request to the daemon's gains service (the ISMC gains κ, ε).
@@ -474,6 +509,17 @@ pub struct GainsRequest {
     pub kappa: f64,
     /// ε, m/s (for a set).
     pub eps: f64,
+    /// [`gains_flags`].
+    pub flags: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+/// Flags of a [`GainsRequest`].
+pub mod gains_flags {
+    /// Take the gains even past the κ/ε stability bound of the daemon's envelope (the
+    /// status then says so).
+    pub const PAST_STABILITY_LIMIT: u32 = 1;
 }
 
 impl GainsRequest {
@@ -481,11 +527,13 @@ impl GainsRequest {
     pub fn get() -> Self {
         Self {
             cycle: 0,
-            timestamp_ns: monotonic_ns(),
+            timestamp_ns: servo_rt::now_ns(),
             protocol: PROTOCOL_VERSION,
             op: GainsOp::Get as u32,
             kappa: 0.0,
             eps: 0.0,
+            flags: 0,
+            reserved: 0,
         }
     }
 
@@ -525,31 +573,6 @@ pub struct GainsReply {
     pub message: [u8; 120],
 }
 
-/// CLOCK_MONOTONIC now, ns: the clock of every timestamp.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc_timespec();
-    // SAFETY: clock_gettime writes a timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { clock_gettime(1, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-#[repr(C)]
-struct Timespec {
-    tv_sec: i64,
-    tv_nsec: i64,
-}
-
-fn libc_timespec() -> Timespec {
-    Timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    }
-}
-
-unsafe extern "C" {
-    fn clock_gettime(clk: i32, ts: *mut Timespec) -> i32;
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -559,8 +582,14 @@ mod tests {
         let mut f = [0u8; 5];
         put_str(&mut f, "abc");
         assert_eq!(get_str(&f), "abc");
+        put_str(&mut f, "abcde");
+        assert_eq!(get_str(&f), "abcde", "a text that fits is not cut");
+        // A cut is marked, at a character boundary.
         put_str(&mut f, "abcdé");
-        assert_eq!(get_str(&f), "abcd");
+        assert_eq!(get_str(&f), "ab…");
+        let mut g = [0u8; 6];
+        put_str(&mut g, "aébcdef");
+        assert_eq!(get_str(&g), "a\u{e9}…");
     }
 
     #[test]
@@ -571,59 +600,25 @@ mod tests {
     }
 
     #[test]
+    fn wire_enums_round_trip_and_refuse_unknown_numbers() {
+        for s in [
+            ServoState::Disabled,
+            ServoState::Enabled,
+            ServoState::Faulted,
+        ] {
+            assert_eq!(ServoState::try_from(s as u32), Ok(s));
+        }
+        assert_eq!(
+            FaultCause::try_from(42).unwrap_err().to_string(),
+            "unknown FaultCause value 42 (is the peer a build of another version?)"
+        );
+        assert_eq!(LawMode::Smc.to_string(), "smc");
+    }
+
+    #[test]
     fn messages_are_fixed_size_and_padding_free() {
         assert_eq!(std::mem::size_of::<EncoderSample>(), 40);
         assert_eq!(std::mem::size_of::<ActuatorCommand>(), 32);
-        assert_eq!(std::mem::size_of::<TraceSample>(), 120);
-    }
-}
-
-/// SIGINT/SIGTERM handling shared by the binaries: a flag the loops poll.
-///
-/// Every node is created with iceoryx2's own handlers off ([`services::node`]), so the
-/// binaries decide what a termination request means (the daemon outputs its safe command
-/// first).
-pub mod signals {
-    use std::sync::atomic::{AtomicBool, Ordering};
-
-    static TERMINATE: AtomicBool = AtomicBool::new(false);
-
-    extern "C" fn on_signal(_sig: i32) {
-        // Only an atomic store: async-signal-safe.
-        TERMINATE.store(true, Ordering::SeqCst);
-    }
-
-    unsafe extern "C" {
-        fn signal(signum: i32, handler: usize) -> usize;
-    }
-
-    /// Installs the handler for SIGINT (2) and SIGTERM (15) and returns the flag it sets.
-    pub fn install() -> &'static AtomicBool {
-        let handler = on_signal as extern "C" fn(i32) as usize;
-        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-        unsafe {
-            signal(2, handler);
-            signal(15, handler);
-        }
-        &TERMINATE
-    }
-
-    /// The flag, for code that did not install it.
-    pub fn flag() -> &'static AtomicBool {
-        &TERMINATE
-    }
-}
-
-/// One line for a config error: `file:line: "the line": reason`, from the byte offset a
-/// parser reported (the binaries' TOML errors go through this).
-pub fn located_error(file: &str, text: &str, offset: Option<usize>, reason: &str) -> String {
-    let reason = reason.replace('\n', " ");
-    match offset {
-        Some(at) => {
-            let line = text[..at.min(text.len())].matches('\n').count() + 1;
-            let src = text.lines().nth(line - 1).unwrap_or("").trim();
-            format!("{file}:{line}: {src:?}: {}", reason.trim())
-        }
-        None => format!("{file}: {}", reason.trim()),
+        assert_eq!(std::mem::size_of::<TraceSample>(), 128);
     }
 }

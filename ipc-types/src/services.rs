@@ -21,9 +21,17 @@ use iceoryx2::service::builder::request_response::{
     RequestResponseOpenError, RequestResponseOpenOrCreateError,
 };
 
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::port::reader::ReaderCreateError;
+use iceoryx2::port::subscriber::SubscriberCreateError;
+use iceoryx2::port::writer::WriterCreateError;
+use iceoryx2::service::attribute::AttributeValue;
+use iceoryx2::service::port_factory::client::ClientCreateError;
+use iceoryx2::service::port_factory::server::ServerCreateError;
+
 use crate::{
     ActuatorCommand, ControlReply, ControlRequest, EncoderSample, GainsReply, GainsRequest,
-    SetpointSample, StatusSample, TraceSample,
+    PROTOCOL_VERSION, SetpointSample, StatusSample, TraceSample,
 };
 
 /// The attribute that carries the protocol version.
@@ -61,22 +69,39 @@ pub enum IpcError {
         /// What to do.
         hint: &'static str,
     },
-    /// A port could not be created because the service is full.
+    /// A port could not be created because the service has all the ports it allows.
     #[error("service {service}: {what}")]
     Full {
         /// Service name.
         service: String,
-        /// What is exhausted.
-        what: String,
+        /// What is exhausted, as a sentence.
+        what: &'static str,
+    },
+    /// The shared memory of the service belongs to another user.
+    #[error(
+        "service {service}: this user may not open the axis's shared memory (it belongs to the stack's service user); run as that user, see deploy/HOST.md, \"The service user\""
+    )]
+    PermissionDenied {
+        /// Service name.
+        service: String,
     },
     /// Anything else iceoryx2 refused.
-    #[error("service {service}: {detail}")]
+    #[error("service {service}: iceoryx2 refused: {detail}")]
     Other {
         /// Service name.
         service: String,
         /// iceoryx2's error.
         detail: String,
     },
+}
+
+impl IpcError {
+    fn other(service: &str, e: impl std::fmt::Debug) -> Self {
+        IpcError::Other {
+            service: service.into(),
+            detail: format!("{e:?}"),
+        }
+    }
 }
 
 /// The services of an axis.
@@ -167,32 +192,31 @@ fn caps(topic: Topic) -> PubSubCaps {
 
 fn service_name(axis: &str, topic: Topic) -> Result<(String, ServiceName), IpcError> {
     let name = topic.service_name(axis);
-    let sn = ServiceName::new(&name).map_err(|e| IpcError::Other {
-        service: name.clone(),
-        detail: format!("{e:?}"),
-    })?;
+    let sn = ServiceName::new(&name).map_err(|e| IpcError::other(&name, e))?;
     Ok((name, sn))
 }
 
+fn protocol_attribute(
+    name: &str,
+    protocol: u32,
+) -> Result<(AttributeKey, AttributeValue), IpcError> {
+    let key = AttributeKey::try_from(PROTOCOL_KEY).map_err(|e| IpcError::other(name, e))?;
+    let value = AttributeValue::try_from(protocol.to_string().as_str())
+        .map_err(|e| IpcError::other(name, e))?;
+    Ok((key, value))
+}
+
 fn verifier(name: &str, protocol: u32) -> Result<AttributeVerifier, IpcError> {
-    let other = |e: &dyn std::fmt::Debug| IpcError::Other {
-        service: name.into(),
-        detail: format!("{e:?}"),
-    };
-    let key = AttributeKey::try_from(PROTOCOL_KEY).map_err(|e| other(&e))?;
-    let value = protocol.to_string();
-    let value = iceoryx2::service::attribute::AttributeValue::try_from(value.as_str())
-        .map_err(|e| other(&e))?;
+    let (key, value) = protocol_attribute(name, protocol)?;
     AttributeVerifier::new()
         .require(&key, &value)
-        .map_err(|e| other(&e))
+        .map_err(|e| IpcError::other(name, e))
 }
 
 /// Reads the protocol attribute of an existing service, for the mismatch message.
 fn protocol_of(sn: &ServiceName, pattern: MessagingPattern) -> String {
-    let key = match AttributeKey::try_from(PROTOCOL_KEY) {
-        Ok(k) => k,
-        Err(_) => return "unknown".into(),
+    let Ok(key) = AttributeKey::try_from(PROTOCOL_KEY) else {
+        return "unknown".into();
     };
     match ipc::Service::details(sn, Config::global_config(), pattern) {
         Ok(Some(d)) => {
@@ -207,115 +231,258 @@ fn protocol_of(sn: &ServiceName, pattern: MessagingPattern) -> String {
     }
 }
 
-/// Opens (or creates) a publish-subscribe service of an axis with the project's capacities
-/// and the protocol check.
-fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    topic: Topic,
+/// A port-creation error of iceoryx2, classified by its variant.
+trait PortError: std::fmt::Debug {
+    /// What is exhausted, if the service has all the ports of this kind it allows.
+    fn exhausted(&self) -> Option<&'static str>;
+}
+
+macro_rules! port_error {
+    ($($ty:ty => $variant:path, $what:literal;)+) => {
+        $(impl PortError for $ty {
+            fn exhausted(&self) -> Option<&'static str> {
+                matches!(self, $variant).then_some($what)
+            }
+        })+
+    };
+}
+
+port_error! {
+    PublisherCreateError => PublisherCreateError::ExceedsMaxSupportedPublishers,
+        "it already has all the publishers it allows (is another plant side running on this axis?)";
+    SubscriberCreateError => SubscriberCreateError::ExceedsMaxSupportedSubscribers,
+        "it already has all the subscribers it allows";
+    ServerCreateError => ServerCreateError::ExceedsMaxSupportedServers,
+        "it already has a server (another servo-daemon serves this axis)";
+    ClientCreateError => ClientCreateError::ExceedsMaxSupportedClients,
+        "it already has all the clients it allows; close some tools";
+    WriterCreateError => WriterCreateError::ExceedsMaxSupportedWriters,
+        "it already has a writer (another servo-daemon?)";
+    ReaderCreateError => ReaderCreateError::ExceedsMaxSupportedReaders,
+        "it already has all the readers it allows";
+}
+
+fn port_err(name: &str, e: impl PortError) -> IpcError {
+    match e.exhausted() {
+        Some(what) => IpcError::Full {
+            service: name.into(),
+            what,
+        },
+        None => IpcError::other(name, e),
+    }
+}
+
+/// A service could not be opened or created: a mismatch, missing rights, or else.
+fn open_err(
+    name: String,
+    sn: &ServiceName,
+    pattern: MessagingPattern,
     protocol: u32,
-) -> Result<
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
-    IpcError,
-> {
-    let (name, sn) = service_name(axis, topic)?;
-    let c = caps(topic);
-    let res = node
-        .service_builder(&sn)
-        .publish_subscribe::<T>()
-        .max_publishers(c.publishers)
-        .max_subscribers(c.subscribers)
-        .subscriber_max_buffer_size(c.max_buffer)
-        .history_size(c.history)
-        .subscriber_max_borrowed_samples(2)
-        .enable_safe_overflow(true)
-        .max_nodes(32)
-        .open_or_create_with_attributes(&verifier(&name, protocol)?);
-    match res {
-        Ok(f) => Ok(f),
-        Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
-            PublishSubscribeOpenError::IncompatibleAttributes
-            | PublishSubscribeOpenError::IncompatibleTypes,
-        )) => Err(IpcError::ProtocolMismatch {
-            theirs: protocol_of(&sn, MessagingPattern::PublishSubscribe),
+    e: impl std::fmt::Debug,
+    mismatch: bool,
+    denied: bool,
+) -> IpcError {
+    if mismatch {
+        IpcError::ProtocolMismatch {
+            theirs: protocol_of(sn, pattern),
             service: name,
             ours: protocol,
-        }),
-        Err(e) => Err(IpcError::Other {
-            service: name,
-            detail: format!("{e:?}"),
-        }),
-    }
-}
-
-fn port_err(name: &str, e: impl std::fmt::Debug) -> IpcError {
-    let detail = format!("{e:?}");
-    if detail.contains("Exceeds") {
-        IpcError::Full {
-            service: name.into(),
-            what: detail,
         }
+    } else if denied {
+        IpcError::PermissionDenied { service: name }
     } else {
-        IpcError::Other {
-            service: name.into(),
-            detail,
-        }
+        IpcError::other(&name, e)
     }
 }
 
-/// A publisher on `topic` of `axis`.
-pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node<ipc::Service>,
-    axis: &str,
+/// The services of one axis, opened with this build's protocol version and the project's
+/// capacities: `AxisPorts::new(&node, axis).encoder().subscriber()`.
+///
+/// Every process opens a service through here (`open_or_create`, identical capacities), so
+/// whichever starts first creates it and the order of start-up does not matter.
+#[derive(Clone, Copy)]
+pub struct AxisPorts<'a> {
+    node: &'a Node<ipc::Service>,
+    axis: &'a str,
+    protocol: u32,
+}
+
+impl<'a> AxisPorts<'a> {
+    /// The ports of `axis` through `node`, at [`PROTOCOL_VERSION`].
+    pub fn new(node: &'a Node<ipc::Service>, axis: &'a str) -> Self {
+        Self::with_protocol(node, axis, PROTOCOL_VERSION)
+    }
+
+    /// The same at another protocol version: only to show what a peer of another build
+    /// sees (the emulator's hidden `--protocol-version`, tests).
+    pub fn with_protocol(node: &'a Node<ipc::Service>, axis: &'a str, protocol: u32) -> Self {
+        Self {
+            node,
+            axis,
+            protocol,
+        }
+    }
+
+    /// The axis.
+    pub fn axis(&self) -> &'a str {
+        self.axis
+    }
+
+    /// Any topic as a publish-subscribe stream of `T` (the named streams below are the
+    /// stack's; the ping-pong bench compares the command blackboard with a stream).
+    pub fn stream<T>(&self, topic: Topic) -> Stream<'a, T> {
+        Stream {
+            ports: *self,
+            topic,
+            _payload: std::marker::PhantomData,
+        }
+    }
+
+    /// Plant → daemon: [`EncoderSample`].
+    pub fn encoder(&self) -> Stream<'a, EncoderSample> {
+        self.stream(Topic::Encoder)
+    }
+
+    /// Host → daemon: [`SetpointSample`].
+    pub fn setpoint(&self) -> Stream<'a, SetpointSample> {
+        self.stream(Topic::Setpoint)
+    }
+
+    /// Daemon → anyone: [`TraceSample`].
+    pub fn trace(&self) -> Stream<'a, TraceSample> {
+        self.stream(Topic::Trace)
+    }
+
+    /// Daemon → anyone: [`StatusSample`] (a subscriber gets the newest at once, from the
+    /// history).
+    pub fn status(&self) -> Stream<'a, StatusSample> {
+        self.stream(Topic::Status)
+    }
+
+    /// Daemon → plant: the command blackboard.
+    pub fn command(&self) -> CommandChannel<'a> {
+        CommandChannel { ports: *self }
+    }
+
+    /// Client ↔ daemon: enable, disable, move, reset, shutdown, status.
+    pub fn control(&self) -> Rpc<'a, ControlRequest, ControlReply> {
+        Rpc {
+            ports: *self,
+            topic: Topic::Control,
+            _payload: std::marker::PhantomData,
+        }
+    }
+
+    /// Tuner ↔ daemon: gains get and set.
+    pub fn gains(&self) -> Rpc<'a, GainsRequest, GainsReply> {
+        Rpc {
+            ports: *self,
+            topic: Topic::Gains,
+            _payload: std::marker::PhantomData,
+        }
+    }
+
+    fn names(&self, topic: Topic) -> Result<(String, ServiceName), IpcError> {
+        service_name(self.axis, topic)
+    }
+}
+
+/// A publish-subscribe service of an axis.
+pub struct Stream<'a, T> {
+    ports: AxisPorts<'a>,
     topic: Topic,
-    protocol: u32,
-) -> Result<Publisher<ipc::Service, T, ()>, IpcError> {
-    let f = pubsub::<T>(node, axis, topic, protocol)?;
-    f.publisher_builder()
-        .max_loaned_samples(2)
-        .create()
-        .map_err(|e| port_err(&topic.service_name(axis), e))
+    _payload: std::marker::PhantomData<T>,
 }
 
-/// A subscriber on `topic` of `axis` with a buffer of `buffer` samples (at most the
-/// service's largest: [`TRACE_BUFFER`] for the trace, [`RECORD_BUFFER`] for the encoder and
-/// setpoint streams).
-pub fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    topic: Topic,
-    protocol: u32,
-    buffer: usize,
-) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
-    let f = pubsub::<T>(node, axis, topic, protocol)?;
-    f.subscriber_builder()
-        .buffer_size(buffer.clamp(1, caps(topic).max_buffer))
-        .create()
-        .map_err(|e| port_err(&topic.service_name(axis), e))
-}
+impl<T: std::fmt::Debug + ZeroCopySend + 'static> Stream<'_, T> {
+    fn factory(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        IpcError,
+    > {
+        let (name, sn) = self.ports.names(self.topic)?;
+        let c = caps(self.topic);
+        let res = self
+            .ports
+            .node
+            .service_builder(&sn)
+            .publish_subscribe::<T>()
+            .max_publishers(c.publishers)
+            .max_subscribers(c.subscribers)
+            .subscriber_max_buffer_size(c.max_buffer)
+            .history_size(c.history)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .max_nodes(32)
+            .open_or_create_with_attributes(&verifier(&name, self.ports.protocol)?);
+        res.map_err(|e| {
+            use PublishSubscribeOpenError as O;
+            use PublishSubscribeOpenOrCreateError as E;
+            let mismatch = matches!(
+                e,
+                E::PublishSubscribeOpenError(O::IncompatibleAttributes | O::IncompatibleTypes)
+            );
+            let denied = matches!(
+                e,
+                E::PublishSubscribeOpenError(O::InsufficientPermissions)
+                    | E::PublishSubscribeCreateError(
+                        iceoryx2::service::builder::publish_subscribe::PublishSubscribeCreateError::InsufficientPermissions
+                    )
+            );
+            open_err(name, &sn, MessagingPattern::PublishSubscribe, self.ports.protocol, e, mismatch, denied)
+        })
+    }
 
-/// The encoder publisher of the plant side.
-pub fn encoder_publisher(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Publisher<ipc::Service, EncoderSample, ()>, IpcError> {
-    publisher(node, axis, Topic::Encoder, protocol)
-}
+    /// A publisher.
+    pub fn publisher(&self) -> Result<Publisher<ipc::Service, T, ()>, IpcError> {
+        self.publisher_on(self.factory()?)
+    }
 
-/// The encoder subscriber of the daemon (or a monitor).
-pub fn encoder_subscriber(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Subscriber<ipc::Service, EncoderSample, ()>, IpcError> {
-    subscriber(
-        node,
-        axis,
-        Topic::Encoder,
-        protocol,
-        caps(Topic::Encoder).buffer,
-    )
+    /// The one publisher of the stream (the plant side's encoder): refused while a live
+    /// process publishes on it. Dead processes' ports must be cleaned up first
+    /// ([`cleanup_and_count_alive`]); two processes starting in the same instant can both
+    /// pass the check.
+    pub fn sole_publisher(&self) -> Result<Publisher<ipc::Service, T, ()>, IpcError> {
+        let f = self.factory()?;
+        if f.dynamic_config().number_of_publishers() > 0 {
+            return Err(IpcError::Full {
+                service: self.topic.service_name(self.ports.axis),
+                what: "it already has a live publisher: another plant side (plant-emulator or an I/O adapter) runs on this axis; stop it first",
+            });
+        }
+        self.publisher_on(f)
+    }
+
+    fn publisher_on(
+        &self,
+        f: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    ) -> Result<Publisher<ipc::Service, T, ()>, IpcError> {
+        f.publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| port_err(&self.topic.service_name(self.ports.axis), e))
+    }
+
+    /// A subscriber with the stack's own buffer for this service (the loop wants the
+    /// newest sample; a trace reader wants them all).
+    pub fn subscriber(&self) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
+        self.subscriber_with_buffer(caps(self.topic).buffer)
+    }
+
+    /// A subscriber with a buffer of `buffer` samples (at most the service's largest:
+    /// [`TRACE_BUFFER`] for the trace, [`RECORD_BUFFER`] for the encoder, command and
+    /// setpoint streams).
+    pub fn subscriber_with_buffer(
+        &self,
+        buffer: usize,
+    ) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
+        self.factory()?
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, caps(self.topic).max_buffer))
+            .create()
+            .map_err(|e| port_err(&self.topic.service_name(self.ports.axis), e))
+    }
 }
 
 /// The key of the command entry on the command blackboard.
@@ -326,9 +493,9 @@ type Board = iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Servi
 /// The daemon's end of the command channel: the one writer of the `command` blackboard.
 ///
 /// The command is a blackboard entry (the newest command), not a publish-subscribe stream:
-/// a plant only ever wants the command of its current cycle, and a blackboard update takes
-/// no loan, so the real-time loop writes it without allocating (an iceoryx2 0.10 publisher
-/// allocates a small shared-state object per loan).
+/// a plant only ever wants the newest command, and a blackboard update takes no loan, so
+/// the real-time loop writes it without allocating (an iceoryx2 0.10 publisher allocates a
+/// small shared-state object per loan).
 pub struct CommandWriter {
     entry: iceoryx2::port::writer::EntryHandleMut<ipc::Service, u64, ActuatorCommand>,
     _writer: iceoryx2::port::writer::Writer<ipc::Service, u64>,
@@ -367,369 +534,232 @@ pub const NO_COMMAND: ActuatorCommand = ActuatorCommand {
     reserved: 0,
 };
 
-fn board_open(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Option<Board>, IpcError> {
-    let (name, sn) = service_name(axis, Topic::Command)?;
-    match node
-        .service_builder(&sn)
-        .blackboard_opener::<u64>()
-        .max_readers(8)
-        .max_nodes(32)
-        .open_with_attributes(&verifier(&name, protocol)?)
-    {
-        Ok(b) => Ok(Some(b)),
-        Err(iceoryx2::service::builder::blackboard::BlackboardOpenError::DoesNotExist) => Ok(None),
-        Err(
-            iceoryx2::service::builder::blackboard::BlackboardOpenError::IncompatibleAttributes
-            | iceoryx2::service::builder::blackboard::BlackboardOpenError::IncompatibleKeys,
-        ) => Err(IpcError::ProtocolMismatch {
-            theirs: protocol_of(&sn, MessagingPattern::Blackboard),
-            service: name,
-            ours: protocol,
-        }),
-        Err(e) => Err(IpcError::Other {
-            service: name,
-            detail: format!("{e:?}"),
-        }),
-    }
+/// The command blackboard of an axis.
+pub struct CommandChannel<'a> {
+    ports: AxisPorts<'a>,
 }
 
-/// The command writer of the daemon: opens the command blackboard or creates it.
-///
-/// After a daemon was killed, its entry handle stays taken for as long as the old
-/// blackboard lives: until its dead node is cleaned up and the plant side, seeing no
-/// commands, has closed its reader (the plant contract says it does). This waits up to 5 s
-/// for that.
-pub fn command_writer(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<CommandWriter, IpcError> {
-    let t0 = std::time::Instant::now();
-    loop {
-        match try_command_writer(node, axis, protocol) {
-            Err(IpcError::Other { detail, .. })
-                if detail.contains("HandleAlreadyExists")
-                    && t0.elapsed() < std::time::Duration::from_secs(5) =>
-            {
-                cleanup_and_count_alive("");
-                std::thread::sleep(std::time::Duration::from_millis(20));
+impl CommandChannel<'_> {
+    fn open(&self) -> Result<Option<Board>, IpcError> {
+        use iceoryx2::service::builder::blackboard::BlackboardOpenError as O;
+        let (name, sn) = self.ports.names(Topic::Command)?;
+        match self
+            .ports
+            .node
+            .service_builder(&sn)
+            .blackboard_opener::<u64>()
+            .max_readers(8)
+            .max_nodes(32)
+            .open_with_attributes(&verifier(&name, self.ports.protocol)?)
+        {
+            Ok(b) => Ok(Some(b)),
+            Err(O::DoesNotExist) => Ok(None),
+            Err(e) => {
+                let mismatch = matches!(e, O::IncompatibleAttributes | O::IncompatibleKeys);
+                let denied = matches!(e, O::InsufficientPermissions);
+                Err(open_err(
+                    name,
+                    &sn,
+                    MessagingPattern::Blackboard,
+                    self.ports.protocol,
+                    e,
+                    mismatch,
+                    denied,
+                ))
             }
-            r => return r,
         }
     }
-}
 
-fn try_command_writer(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<CommandWriter, IpcError> {
-    let (name, sn) = service_name(axis, Topic::Command)?;
-    let mut board = None;
-    for _ in 0..20 {
-        if let Some(b) = board_open(node, axis, protocol)? {
-            board = Some(b);
-            break;
-        }
-        let key = AttributeKey::try_from(PROTOCOL_KEY).map_err(|e| IpcError::Other {
-            service: name.clone(),
-            detail: format!("{e:?}"),
-        })?;
-        let value = protocol.to_string();
-        let value = iceoryx2::service::attribute::AttributeValue::try_from(value.as_str())
-            .map_err(|e| IpcError::Other {
-                service: name.clone(),
-                detail: format!("{e:?}"),
-            })?;
+    fn create(&self) -> Result<Option<Board>, IpcError> {
+        let (name, sn) = self.ports.names(Topic::Command)?;
+        let (key, value) = protocol_attribute(&name, self.ports.protocol)?;
         let spec = iceoryx2::service::attribute::AttributeSpecifier::new()
             .define(&key, &value)
-            .map_err(|e| IpcError::Other {
-                service: name.clone(),
-                detail: format!("{e:?}"),
-            })?;
-        match node
+            .map_err(|e| IpcError::other(&name, e))?;
+        // Created by someone else meanwhile: the caller opens it on the next round.
+        Ok(self
+            .ports
+            .node
             .service_builder(&sn)
             .blackboard_creator::<u64>()
             .max_readers(8)
             .max_nodes(32)
             .add::<ActuatorCommand>(COMMAND_KEY, NO_COMMAND)
             .create_with_attributes(&spec)
-        {
-            Ok(b) => {
-                board = Some(b);
-                break;
+            .ok())
+    }
+
+    /// The daemon's writer: opens the blackboard or creates it.
+    ///
+    /// After a daemon was killed, its entry handle stays taken for as long as the old
+    /// blackboard lives: until its dead node is cleaned up and the plant side, seeing no
+    /// commands, has closed its reader (the plant contract says it does). This waits up to
+    /// 5 s for that.
+    pub fn writer(&self) -> Result<CommandWriter, IpcError> {
+        let name = Topic::Command.service_name(self.ports.axis);
+        let t0 = std::time::Instant::now();
+        loop {
+            let board = (0..20)
+                .find_map(|_| match self.open() {
+                    Ok(Some(b)) => Some(Ok(b)),
+                    Err(e) => Some(Err(e)),
+                    Ok(None) => match self.create() {
+                        Ok(Some(b)) => Some(Ok(b)),
+                        Ok(None) => {
+                            std::thread::sleep(std::time::Duration::from_millis(5));
+                            None
+                        }
+                        Err(e) => Some(Err(e)),
+                    },
+                })
+                .unwrap_or_else(|| Err(IpcError::other(&name, "cannot open or create")))?;
+            let writer = board
+                .writer_builder()
+                .create()
+                .map_err(|e| port_err(&name, e))?;
+            match writer.entry::<ActuatorCommand>(&COMMAND_KEY) {
+                Ok(entry) => {
+                    return Ok(CommandWriter {
+                        entry,
+                        _writer: writer,
+                        _board: board,
+                    });
+                }
+                Err(iceoryx2::port::writer::EntryHandleMutError::HandleAlreadyExists)
+                    if t0.elapsed() < std::time::Duration::from_secs(5) =>
+                {
+                    cleanup_and_count_alive("");
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+                Err(e) => return Err(IpcError::other(&name, e)),
             }
-            // Created by someone else meanwhile: open it on the next round.
-            Err(_) => std::thread::sleep(std::time::Duration::from_millis(5)),
         }
     }
-    let board = board.ok_or_else(|| IpcError::Other {
-        service: name.clone(),
-        detail: "cannot open or create".into(),
-    })?;
-    let writer = board
-        .writer_builder()
-        .create()
-        .map_err(|e| match format!("{e:?}") {
-            d if d.contains("Exceeds") => IpcError::Full {
-                service: name.clone(),
-                what: "it already has a writer (another servo-daemon?)".into(),
-            },
-            d => IpcError::Other {
-                service: name.clone(),
-                detail: d,
-            },
-        })?;
-    let entry = writer
-        .entry::<ActuatorCommand>(&COMMAND_KEY)
-        .map_err(|e| IpcError::Other {
-            service: name.clone(),
-            detail: format!("{e:?}"),
-        })?;
-    Ok(CommandWriter {
-        entry,
-        _writer: writer,
-        _board: board,
-    })
-}
 
-/// The command reader of the plant side: `None` while no daemon has created the channel
-/// (call again later).
-pub fn command_reader(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Option<CommandReader>, IpcError> {
-    let name = Topic::Command.service_name(axis);
-    let Some(board) = board_open(node, axis, protocol)? else {
-        return Ok(None);
-    };
-    let reader = board
-        .reader_builder()
-        .create()
-        .map_err(|e| port_err(&name, e))?;
-    let entry = reader
-        .entry::<ActuatorCommand>(&COMMAND_KEY)
-        .map_err(|e| IpcError::Other {
-            service: name,
-            detail: format!("{e:?}"),
-        })?;
-    Ok(Some(CommandReader {
-        entry,
-        _reader: reader,
-        _board: board,
-    }))
-}
-
-/// The setpoint-stream subscriber of the daemon.
-pub fn setpoint_subscriber(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Subscriber<ipc::Service, SetpointSample, ()>, IpcError> {
-    subscriber(
-        node,
-        axis,
-        Topic::Setpoint,
-        protocol,
-        caps(Topic::Setpoint).buffer,
-    )
-}
-
-/// The setpoint-stream publisher of a host.
-pub fn setpoint_publisher(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Publisher<ipc::Service, SetpointSample, ()>, IpcError> {
-    publisher(node, axis, Topic::Setpoint, protocol)
-}
-
-/// The trace publisher of the daemon.
-pub fn trace_publisher(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Publisher<ipc::Service, TraceSample, ()>, IpcError> {
-    publisher(node, axis, Topic::Trace, protocol)
-}
-
-/// A trace subscriber with the largest buffer.
-pub fn trace_subscriber(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Subscriber<ipc::Service, TraceSample, ()>, IpcError> {
-    subscriber(node, axis, Topic::Trace, protocol, TRACE_BUFFER)
-}
-
-/// The status publisher of the daemon.
-pub fn status_publisher(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Publisher<ipc::Service, StatusSample, ()>, IpcError> {
-    publisher(node, axis, Topic::Status, protocol)
-}
-
-/// A status subscriber (it receives the newest status at once, from the history).
-pub fn status_subscriber(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Subscriber<ipc::Service, StatusSample, ()>, IpcError> {
-    subscriber(node, axis, Topic::Status, protocol, 2)
+    /// The plant side's reader: `None` while no daemon has created the channel (call
+    /// again later).
+    pub fn reader(&self) -> Result<Option<CommandReader>, IpcError> {
+        let name = Topic::Command.service_name(self.ports.axis);
+        let Some(board) = self.open()? else {
+            return Ok(None);
+        };
+        let reader = board
+            .reader_builder()
+            .create()
+            .map_err(|e| port_err(&name, e))?;
+        let entry = reader
+            .entry::<ActuatorCommand>(&COMMAND_KEY)
+            .map_err(|e| IpcError::other(&name, e))?;
+        Ok(Some(CommandReader {
+            entry,
+            _reader: reader,
+            _board: board,
+        }))
+    }
 }
 
 type RequestResponseFactory<Req, Rep> =
     iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Req, (), Rep, ()>;
 
-/// A request-response service of the daemon (control or gains): one server, the protocol check.
-fn request_response_service<
+/// A request-response service of the daemon (control or gains): one server, many clients.
+pub struct Rpc<'a, Req, Rep> {
+    ports: AxisPorts<'a>,
+    topic: Topic,
+    _payload: std::marker::PhantomData<(Req, Rep)>,
+}
+
+impl<Req, Rep> Rpc<'_, Req, Rep>
+where
     Req: std::fmt::Debug + ZeroCopySend + 'static,
     Rep: std::fmt::Debug + ZeroCopySend + 'static,
->(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    topic: Topic,
-    protocol: u32,
-    create: bool,
-) -> Result<RequestResponseFactory<Req, Rep>, IpcError> {
-    let (name, sn) = service_name(axis, topic)?;
-    let builder = node
-        .service_builder(&sn)
-        .request_response::<Req, Rep>()
-        .max_servers(1)
-        .max_clients(16)
-        .max_active_requests_per_client(2)
-        .max_response_buffer_size(2)
-        .max_nodes(32);
-    let v = verifier(&name, protocol)?;
-    let mismatch = |name: String| IpcError::ProtocolMismatch {
-        theirs: protocol_of(&sn, MessagingPattern::RequestResponse),
-        service: name,
-        ours: protocol,
-    };
-    if create {
-        match builder.open_or_create_with_attributes(&v) {
-            Ok(f) => Ok(f),
-            Err(RequestResponseOpenOrCreateError::RequestResponseOpenError(
-                RequestResponseOpenError::IncompatibleAttributes
-                | RequestResponseOpenError::IncompatibleRequestOrResponseType,
-            )) => Err(mismatch(name)),
-            Err(e) => Err(IpcError::Other {
-                service: name,
-                detail: format!("{e:?}"),
-            }),
+{
+    fn factory(&self, create: bool) -> Result<RequestResponseFactory<Req, Rep>, IpcError> {
+        use RequestResponseOpenError as O;
+        use RequestResponseOpenOrCreateError as E;
+        let (name, sn) = self.ports.names(self.topic)?;
+        let builder = self
+            .ports
+            .node
+            .service_builder(&sn)
+            .request_response::<Req, Rep>()
+            .max_servers(1)
+            .max_clients(16)
+            .max_active_requests_per_client(2)
+            .max_response_buffer_size(2)
+            .max_nodes(32);
+        let v = verifier(&name, self.ports.protocol)?;
+        let classify = |e: &O| {
+            (
+                matches!(
+                    e,
+                    O::IncompatibleAttributes | O::IncompatibleRequestOrResponseType
+                ),
+                matches!(e, O::InsufficientPermissions),
+            )
+        };
+        let p = self.ports.protocol;
+        let pattern = MessagingPattern::RequestResponse;
+        if create {
+            builder.open_or_create_with_attributes(&v).map_err(|e| {
+                let (mismatch, denied) = match &e {
+                    E::RequestResponseOpenError(o) => classify(o),
+                    E::RequestResponseCreateError(
+                        iceoryx2::service::builder::request_response::RequestResponseCreateError::InsufficientPermissions,
+                    ) => (false, true),
+                    _ => (false, false),
+                };
+                open_err(name, &sn, pattern, p, e, mismatch, denied)
+            })
+        } else {
+            builder.open_with_attributes(&v).map_err(|e| match e {
+                O::DoesNotExist => IpcError::NotAvailable {
+                    service: name,
+                    hint: "no servo-daemon serves this axis; start one or check --axis",
+                },
+                e => {
+                    let (mismatch, denied) = classify(&e);
+                    open_err(name, &sn, pattern, p, e, mismatch, denied)
+                }
+            })
         }
-    } else {
-        match builder.open_with_attributes(&v) {
-            Ok(f) => Ok(f),
-            Err(RequestResponseOpenError::DoesNotExist) => Err(IpcError::NotAvailable {
-                service: name,
-                hint: "no servo-daemon serves this axis; start one or check --axis",
-            }),
-            Err(
-                RequestResponseOpenError::IncompatibleAttributes
-                | RequestResponseOpenError::IncompatibleRequestOrResponseType,
-            ) => Err(mismatch(name)),
-            Err(e) => Err(IpcError::Other {
-                service: name,
-                detail: format!("{e:?}"),
-            }),
-        }
+    }
+
+    /// The daemon's server. The service allows one: a second daemon on the same axis gets
+    /// [`IpcError::Full`].
+    pub fn server(&self) -> Result<Server<ipc::Service, Req, (), Rep, ()>, IpcError> {
+        self.factory(true)?
+            .server_builder()
+            .create()
+            .map_err(|e| port_err(&self.topic.service_name(self.ports.axis), e))
+    }
+
+    /// A client; [`IpcError::NotAvailable`] if no daemon serves the axis.
+    pub fn client(&self) -> Result<Client<ipc::Service, Req, (), Rep, ()>, IpcError> {
+        self.factory(false)?
+            .client_builder()
+            .create()
+            .map_err(|e| port_err(&self.topic.service_name(self.ports.axis), e))
     }
 }
 
-/// The control server of the daemon. The service allows one server: a second daemon on the
-/// same axis gets [`IpcError::Full`].
-pub fn control_server(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Server<ipc::Service, ControlRequest, (), ControlReply, ()>, IpcError> {
-    server(node, axis, Topic::Control, protocol)
-}
-
-/// A control client; fails with [`IpcError::NotAvailable`] if no daemon serves the axis.
-pub fn control_client(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Client<ipc::Service, ControlRequest, (), ControlReply, ()>, IpcError> {
-    client(node, axis, Topic::Control, protocol)
-}
-
-/// The gains server of the daemon (one per axis, like the control server).
-pub fn gains_server(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Server<ipc::Service, GainsRequest, (), GainsReply, ()>, IpcError> {
-    server(node, axis, Topic::Gains, protocol)
-}
-
-/// A gains client; fails with [`IpcError::NotAvailable`] if no daemon serves the axis.
-pub fn gains_client(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    protocol: u32,
-) -> Result<Client<ipc::Service, GainsRequest, (), GainsReply, ()>, IpcError> {
-    client(node, axis, Topic::Gains, protocol)
-}
-
-fn server<
-    Req: std::fmt::Debug + ZeroCopySend + 'static,
-    Rep: std::fmt::Debug + ZeroCopySend + 'static,
->(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    topic: Topic,
-    protocol: u32,
-) -> Result<Server<ipc::Service, Req, (), Rep, ()>, IpcError> {
-    request_response_service::<Req, Rep>(node, axis, topic, protocol, true)?
-        .server_builder()
-        .create()
-        .map_err(|e| port_err(&topic.service_name(axis), e))
-}
-
-fn client<
-    Req: std::fmt::Debug + ZeroCopySend + 'static,
-    Rep: std::fmt::Debug + ZeroCopySend + 'static,
->(
-    node: &Node<ipc::Service>,
-    axis: &str,
-    topic: Topic,
-    protocol: u32,
-) -> Result<Client<ipc::Service, Req, (), Rep, ()>, IpcError> {
-    request_response_service::<Req, Rep>(node, axis, topic, protocol, false)?
-        .client_builder()
-        .create()
-        .map_err(|e| port_err(&topic.service_name(axis), e))
-}
-
 /// A node for a process of the stack, without iceoryx2's own signal handlers (every binary
-/// handles SIGINT/SIGTERM itself), after removing the resources of dead processes.
+/// handles SIGINT/SIGTERM itself).
 pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
     // iceoryx2's own warnings (e.g. "no config file") are not for the operator.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
-    let nn = NodeName::new(name).map_err(|e| IpcError::Other {
-        service: name.into(),
-        detail: format!("{e:?}"),
-    })?;
-    let node = NodeBuilder::new()
+    let nn = NodeName::new(name).map_err(|e| IpcError::other(name, e))?;
+    NodeBuilder::new()
         .name(&nn)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| IpcError::Other {
-            service: format!("node {name}"),
-            detail: format!("{e:?}"),
-        })?;
-    Ok(node)
+        .map_err(|e| match e {
+            iceoryx2::node::NodeCreationFailure::InsufficientPermissions => {
+                IpcError::PermissionDenied {
+                    service: format!("node {name}"),
+                }
+            }
+            e => IpcError::other(&format!("node {name}"), e),
+        })
 }
 
 /// Removes the stale resources of dead processes and reports how many live nodes carry

@@ -3,7 +3,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use ipc_types::{ActuatorCommand, EncoderSample, PROTOCOL_VERSION, services};
+use ipc_types::{ActuatorCommand, AxisPorts, EncoderSample, services};
 
 struct Counting;
 static ON: AtomicBool = AtomicBool::new(false);
@@ -40,11 +40,13 @@ fn loop_side_ipc_calls_allocate_nothing_after_connection() {
     let axis = format!("alloc-{}", std::process::id());
     let node = services::node("alloc-test").unwrap();
     // The plant side publishes encoder samples; the loop receives them.
-    let encoder = services::encoder_publisher(&node, &axis, PROTOCOL_VERSION).unwrap();
-    let sub = services::encoder_subscriber(&node, &axis, PROTOCOL_VERSION).unwrap();
+    let encoder = AxisPorts::new(&node, &axis).encoder().publisher().unwrap();
+    let sub = AxisPorts::new(&node, &axis).encoder().subscriber().unwrap();
     // The loop writes commands; the plant side reads them.
-    let writer = services::command_writer(&node, &axis, PROTOCOL_VERSION).unwrap();
-    let reader = services::command_reader(&node, &axis, PROTOCOL_VERSION)
+    let writer = AxisPorts::new(&node, &axis).command().writer().unwrap();
+    let reader = AxisPorts::new(&node, &axis)
+        .command()
+        .reader()
         .unwrap()
         .unwrap();
     let sample = EncoderSample {

@@ -4,34 +4,35 @@
 //! [`Hardware`] it drives, so the emulator's own code (the model, noise, faults) sits behind
 //! the same boundary a real amplifier and encoder would.
 //!
-//! Per cycle k:
-//! 1. publish encoder sample k (the position now) on `servo/<axis>/encoder`;
-//! 2. wait for the actuator command of cycle k on the `servo/<axis>/command` blackboard;
-//! 3. apply its force for one period, k += 1, go to 1.
-//!
-//! A command flagged `SAFE` (the loop is not Enabled) goes to [`Hardware::apply_safe`].
-//! Commands for another cycle are ignored. If the command of cycle k has not
-//! arrived `command_timeout_cycles` periods after sample k was published, the plant gets its
-//! safe input (zero force), k advances, and the adapter clocks itself on CLOCK_MONOTONIC at
-//! the period, flagging each sample `NO_COMMAND`, until a command for the current cycle
-//! arrives again.
+//! In realtime the plant owns the clock, as an encoder latched by a sync signal does: at each
+//! sync instant t_k of its own absolute-time timer it latches sample k and publishes it,
+//! stamped t_k, and never waits for the controller. The command of cycle k takes effect
+//! when it is written (its stamp), d_k after t_k; until then the force in effect stays. A
+//! command that misses its whole period takes effect one period late and is counted late.
+//! In lockstep (tests, replays) the plant instead waits for the command of each sample, so a
+//! run is a pure function of its inputs.
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
-use ipc_types::{ActuatorCommand, EncoderSample, command_flags, encoder_flags, monotonic_ns};
+use ipc_types::services::{self, CommandReader};
+use ipc_types::{ActuatorCommand, AxisPorts, EncoderSample, command_flags, encoder_flags};
+use servo_rt::{now_ns, sleep_for, sleep_until};
 
-/// The physical side: an encoder to read and an actuator to drive, once per period.
+/// The physical side: an encoder latched at each sync instant and an actuator driven
+/// between them.
 pub trait Hardware {
-    /// Reads the encoder: the position at the start of the current period, m.
-    fn read_position_m(&mut self) -> f64;
-    /// Drives `force_n` for the current period and moves on to the next one.
-    fn apply_force_n(&mut self, force_n: f64);
-    /// The period when no loop drives the axis: the daemon's safe command `force_n`, or no
-    /// command at all (0). A stage with a brake holds still; without one, the force.
-    fn apply_safe(&mut self, force_n: f64) {
-        self.apply_force_n(force_n);
+    /// Ends the period that began at the previous latch (the physics up to `t_ns`) and
+    /// latches the position at the sync instant `t_ns`, m.
+    fn latch_m(&mut self, t_ns: u64) -> f64;
+    /// Drives `force_n` from `at_ns` on (inside the current period).
+    fn drive(&mut self, force_n: f64, at_ns: u64);
+    /// The safe input from `at_ns` on: the daemon's safe command `force_n`, or no command at
+    /// all (0). A stage with a brake engages it instead.
+    fn drive_safe(&mut self, force_n: f64, at_ns: u64) {
+        self.drive(force_n, at_ns);
     }
 }
 
@@ -64,107 +65,56 @@ impl SampleFilter for PassThrough {
     }
 }
 
+/// Who paces the cycles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pace {
+    /// The plant's own absolute-time timer (hardware's behaviour).
+    Own,
+    /// Each sample waits for the command of the one before (bit-identical runs).
+    Lockstep {
+        /// Busy-poll for the command this long, ns ...
+        spin_ns: u64,
+        /// ... then sleep this long between polls, ns.
+        sleep_ns: u64,
+    },
+}
+
 /// Timing of the adapter.
 #[derive(Debug, Clone, Copy)]
 pub struct Timing {
     /// The plant's period, ns.
     pub period_ns: u64,
-    /// Periods without the current command before the plant gets zero force.
+    /// Periods without a new command before the plant gets its safe input (zero force).
     pub command_timeout_cycles: u64,
-    /// Busy-poll this long after publishing, ns.
-    pub spin_ns: u64,
-    /// Then sleep this long between polls, ns.
-    pub sleep_ns: u64,
+    /// Who paces the cycles.
+    pub pace: Pace,
 }
 
+/// Longest lateness of the plant process itself that is integrated as time the stage lived
+/// through (a sync instant latched but published late). Past it the stage's time is taken as
+/// paused, and counted: an emulated stage lives inside the host, and a host that stops for
+/// milliseconds (this VM does, on both cores at once) stops its world too; on hardware the
+/// latch never stalls.
+pub const MAX_CATCH_UP_NS: u64 = 1_000_000;
+
 /// Counters of a run.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Counters {
     /// Samples published.
     pub samples: u64,
     /// Commands applied.
     pub commands: u64,
-    /// Periods run on zero force because no command came.
+    /// Commands that took effect after the period of their sample.
+    pub late_commands: u64,
+    /// Periods on the safe input because no command came.
     pub zero_force_periods: u64,
     /// Times the command stream stopped (entries into zero force).
     pub command_losses: u64,
-}
-
-/// Runs the contract until `stop` is set.
-pub fn run<H: Hardware, F: SampleFilter>(
-    hw: &mut H,
-    filter: &mut F,
-    encoder: &Publisher<ipc::Service, EncoderSample, ()>,
-    mut newest_command: impl FnMut() -> Option<ActuatorCommand>,
-    timing: Timing,
-    stop: &AtomicBool,
-    mut on_event: impl FnMut(Event),
-) -> Counters {
-    let mut c = Counters::default();
-    let mut k: u64 = 0;
-    let mut applied = 0.0;
-    let mut flags = 0;
-    let timeout_ns = timing.period_ns * timing.command_timeout_cycles;
-    let mut published_at = publish(hw, filter, encoder, k, applied, flags, &mut c);
-    let mut deadline = published_at + timeout_ns;
-    let mut zero_force = false;
-    while !stop.load(Ordering::Relaxed) {
-        // The newest command; only the one for this cycle is applied.
-        let force = match newest_command() {
-            Some(cmd) if cmd.cycle == k => {
-                Some((cmd.force_n, cmd.flags & command_flags::SAFE != 0))
-            }
-            _ => None,
-        };
-        let now = monotonic_ns();
-        if let Some((f, safe)) = force {
-            if zero_force {
-                on_event(Event::CommandsResumed { cycle: k });
-                zero_force = false;
-            }
-            // A non-finite command never reaches the actuator.
-            let f = if f.is_finite() { f } else { 0.0 };
-            if safe {
-                hw.apply_safe(f);
-            } else {
-                hw.apply_force_n(f);
-            }
-            c.commands += 1;
-            applied = f;
-            flags = 0;
-        } else {
-            if now < deadline {
-                if now.saturating_sub(published_at) >= timing.spin_ns {
-                    sleep_ns(timing.sleep_ns.min(deadline - now));
-                } else {
-                    std::hint::spin_loop();
-                }
-                continue;
-            }
-            if !zero_force {
-                on_event(Event::CommandsLost { cycle: k });
-                c.command_losses += 1;
-                zero_force = true;
-            }
-            hw.apply_safe(0.0);
-            c.zero_force_periods += 1;
-            applied = 0.0;
-            flags = encoder_flags::NO_COMMAND;
-        }
-        k += 1;
-        published_at = publish(hw, filter, encoder, k, applied, flags, &mut c);
-        if zero_force {
-            // Clocked by the adapter itself: absolute deadlines, no drift; after a stall it
-            // resynchronises instead of catching up.
-            deadline += timing.period_ns;
-            if published_at > deadline {
-                deadline = published_at + timing.period_ns;
-            }
-        } else {
-            deadline = published_at + timeout_ns;
-        }
-    }
-    c
+    /// Sync instants the plant process itself woke too late to publish (it latched them,
+    /// the stage moved on).
+    pub unpublished: u64,
+    /// Stalls of the plant process longer than [`MAX_CATCH_UP_NS`] (time taken as paused).
+    pub paused: u64,
 }
 
 /// Something for the operator's log (the adapter itself never logs).
@@ -180,34 +130,381 @@ pub enum Event {
         /// The first cycle that got one.
         cycle: u64,
     },
+    /// The command channel went away with its daemon (or never was) and is looked for again.
+    Reconnecting,
 }
 
-fn publish<H: Hardware, F: SampleFilter>(
+/// The command side of the contract, for both paces: which command takes effect in which
+/// period, lateness, the timeout to the safe input. Pure: time comes in as arguments.
+#[derive(Debug, Clone)]
+pub struct Commands {
+    timeout_periods: u64,
+    /// The newest command read and not yet in effect (written after its period's end).
+    pending: Option<ActuatorCommand>,
+    /// (cycle, stamp) of the newest command taken, to tell a new one from a re-read.
+    last: Option<(u64, u64)>,
+    /// Periods since a command last took effect.
+    idle: u64,
+    /// On the safe input for want of commands.
+    lost: bool,
+    /// The force in effect, as the samples report it.
+    pub applied_n: f64,
+    /// Counters.
+    pub counters: Counters,
+}
+
+impl Commands {
+    /// No command yet: the plant starts on its safe input.
+    pub fn new(timeout_periods: u64) -> Self {
+        Self {
+            timeout_periods,
+            pending: None,
+            last: None,
+            idle: 0,
+            lost: true,
+            applied_n: 0.0,
+            counters: Counters::default(),
+        }
+    }
+
+    /// Takes the newest command on the channel if it is one not seen yet.
+    pub fn offer(&mut self, newest: Option<ActuatorCommand>) {
+        let Some(c) = newest else { return };
+        if self.last != Some((c.cycle, c.timestamp_ns)) {
+            self.last = Some((c.cycle, c.timestamp_ns));
+            self.pending = Some(c);
+        }
+    }
+
+    /// Closes period `cycle`, [start_ns, end_ns): the pending command takes effect in it if
+    /// it was written before `end_ns`, at its stamp (at `start_ns` if it was written
+    /// earlier: late); without one for the timeout, the safe input. Drives `hw`; does not
+    /// latch.
+    pub fn close<H: Hardware>(
+        &mut self,
+        hw: &mut H,
+        cycle: u64,
+        start_ns: u64,
+        end_ns: u64,
+        on_event: &mut impl FnMut(Event),
+    ) {
+        match self.pending {
+            Some(c) if c.timestamp_ns < end_ns => {
+                self.pending = None;
+                self.take(hw, c, cycle, start_ns, on_event);
+            }
+            _ => self.starve(hw, cycle, start_ns, on_event),
+        }
+    }
+
+    fn take<H: Hardware>(
+        &mut self,
+        hw: &mut H,
+        c: ActuatorCommand,
+        cycle: u64,
+        start_ns: u64,
+        on_event: &mut impl FnMut(Event),
+    ) {
+        if self.lost {
+            self.lost = false;
+            on_event(Event::CommandsResumed { cycle });
+        }
+        // A non-finite command never reaches the actuator.
+        let f = if c.force_n.is_finite() {
+            c.force_n
+        } else {
+            0.0
+        };
+        let at = c.timestamp_ns.max(start_ns);
+        if c.flags & command_flags::SAFE != 0 {
+            hw.drive_safe(f, at);
+        } else {
+            hw.drive(f, at);
+        }
+        self.applied_n = f;
+        self.idle = 0;
+        self.counters.commands += 1;
+        if c.cycle < cycle {
+            self.counters.late_commands += 1;
+        }
+    }
+
+    fn starve<H: Hardware>(
+        &mut self,
+        hw: &mut H,
+        cycle: u64,
+        start_ns: u64,
+        on_event: &mut impl FnMut(Event),
+    ) {
+        self.idle += 1;
+        if self.idle > self.timeout_periods {
+            self.lose(hw, cycle, start_ns, on_event);
+        } else if self.lost {
+            self.counters.zero_force_periods += 1;
+        }
+    }
+
+    /// No command within the timeout: the safe input (zero force, or the brake) from
+    /// `start_ns`, for period `cycle` and on until a command comes.
+    pub fn lose<H: Hardware>(
+        &mut self,
+        hw: &mut H,
+        cycle: u64,
+        start_ns: u64,
+        on_event: &mut impl FnMut(Event),
+    ) {
+        self.counters.zero_force_periods += 1;
+        if !self.lost {
+            self.lost = true;
+            self.counters.command_losses += 1;
+            on_event(Event::CommandsLost { cycle });
+            hw.drive_safe(0.0, start_ns);
+            self.applied_n = 0.0;
+        }
+    }
+
+    /// On the safe input for want of commands.
+    pub fn lost(&self) -> bool {
+        self.lost
+    }
+
+    /// The flags of the next sample.
+    pub fn sample_flags(&self) -> u32 {
+        if self.lost {
+            encoder_flags::NO_COMMAND
+        } else {
+            0
+        }
+    }
+}
+
+/// The command channel as the plant side keeps it: a daemon that has stopped commanding for
+/// the timeout is gone, so its reader is closed (its blackboard can then go away, and a new
+/// daemon creates a fresh one) and the channel is looked for again every 10 ms.
+pub struct CommandLink<'a> {
+    ports: &'a AxisPorts<'a>,
+    reader: Option<CommandReader>,
+    give_up: Duration,
+    last_cycle: u64,
+    last_change: std::time::Instant,
+    last_try: std::time::Instant,
+}
+
+impl<'a> CommandLink<'a> {
+    /// Opens the channel if the daemon has created it (else it is looked for later).
+    pub fn open(ports: &'a AxisPorts<'a>, give_up: Duration) -> Result<Self, services::IpcError> {
+        let now = std::time::Instant::now();
+        Ok(Self {
+            reader: ports.command().reader()?,
+            ports,
+            give_up,
+            last_cycle: u64::MAX,
+            last_change: now,
+            last_try: now,
+        })
+    }
+
+    /// The newest command, if a daemon is there; fails only if the channel cannot be opened
+    /// for a reason other than its absence.
+    pub fn newest(
+        &mut self,
+        on_event: &mut impl FnMut(Event),
+    ) -> Result<Option<ActuatorCommand>, services::IpcError> {
+        if let Some(r) = &self.reader {
+            let c = r.read();
+            if c.cycle != self.last_cycle {
+                self.last_cycle = c.cycle;
+                self.last_change = std::time::Instant::now();
+            } else if self.last_change.elapsed() > self.give_up {
+                self.reader = None;
+                self.last_try = std::time::Instant::now();
+                on_event(Event::Reconnecting);
+            }
+        }
+        if self.reader.is_none() && self.last_try.elapsed() >= Duration::from_millis(10) {
+            self.last_try = std::time::Instant::now();
+            services::cleanup_and_count_alive("");
+            self.reader = self.ports.command().reader()?;
+            self.last_change = std::time::Instant::now();
+        }
+        Ok(self.reader.as_ref().map(|r| r.read()))
+    }
+}
+
+/// Runs the contract until `stop` is set (or the command channel fails).
+pub fn run<H: Hardware, F: SampleFilter>(
     hw: &mut H,
     filter: &mut F,
     encoder: &Publisher<ipc::Service, EncoderSample, ()>,
-    k: u64,
-    applied: f64,
-    flags: u32,
+    link: &mut CommandLink<'_>,
+    timing: Timing,
+    stop: &AtomicBool,
+    mut on_event: impl FnMut(Event),
+) -> Result<Counters, services::IpcError> {
+    let mut cmds = Commands::new(timing.command_timeout_cycles);
+    match timing.pace {
+        Pace::Own => run_own_clock(
+            hw,
+            filter,
+            encoder,
+            link,
+            timing,
+            stop,
+            &mut cmds,
+            &mut on_event,
+        )?,
+        Pace::Lockstep { spin_ns, sleep_ns } => run_lockstep(
+            hw,
+            filter,
+            encoder,
+            link,
+            timing,
+            (spin_ns, sleep_ns),
+            stop,
+            &mut cmds,
+            &mut on_event,
+        )?,
+    }
+    Ok(cmds.counters)
+}
+
+/// The plant's own clock: latch and publish at each sync instant, close each period with
+/// whatever command came in it.
+#[allow(clippy::too_many_arguments)]
+fn run_own_clock<H: Hardware, F: SampleFilter>(
+    hw: &mut H,
+    filter: &mut F,
+    encoder: &Publisher<ipc::Service, EncoderSample, ()>,
+    link: &mut CommandLink<'_>,
+    timing: Timing,
+    stop: &AtomicBool,
+    cmds: &mut Commands,
+    on_event: &mut impl FnMut(Event),
+) -> Result<(), services::IpcError> {
+    let period = timing.period_ns;
+    let mut k: u64 = 0;
+    let mut t = now_ns();
+    let mut y = hw.latch_m(t);
+    publish(filter, encoder, sample(k, t, y, cmds), &mut cmds.counters);
+    while !stop.load(Ordering::Relaxed) {
+        sleep_until(t + period);
+        let woke = now_ns();
+        cmds.offer(link.newest(on_event)?);
+        // Every sync instant up to now: the stage lived through them whether or not this
+        // process was awake to see them.
+        let mut due = ((woke - t) / period).max(1);
+        if due * period > MAX_CATCH_UP_NS {
+            cmds.counters.paused += 1;
+            t = woke - period;
+            due = 1;
+        }
+        for _ in 0..due {
+            cmds.close(hw, k, t, t + period, on_event);
+            k += 1;
+            t += period;
+            y = hw.latch_m(t);
+        }
+        cmds.counters.unpublished += due - 1;
+        publish(filter, encoder, sample(k, t, y, cmds), &mut cmds.counters);
+    }
+    Ok(())
+}
+
+/// Lockstep: sample k, then the command of cycle k (waited for up to the timeout), which
+/// takes effect at once; plant time is k periods, the wall clock only bounds the wait.
+/// Without commands the plant runs at its period, flagging its samples `NO_COMMAND`.
+#[allow(clippy::too_many_arguments)]
+fn run_lockstep<H: Hardware, F: SampleFilter>(
+    hw: &mut H,
+    filter: &mut F,
+    encoder: &Publisher<ipc::Service, EncoderSample, ()>,
+    link: &mut CommandLink<'_>,
+    timing: Timing,
+    (spin_ns, sleep_ns): (u64, u64),
+    stop: &AtomicBool,
+    cmds: &mut Commands,
+    on_event: &mut impl FnMut(Event),
+) -> Result<(), services::IpcError> {
+    let period = timing.period_ns;
+    let timeout_ns = period * timing.command_timeout_cycles;
+    let mut k: u64 = 0;
+    let y = hw.latch_m(0);
+    let mut published = publish(
+        filter,
+        encoder,
+        sample(k, now_ns(), y, cmds),
+        &mut cmds.counters,
+    );
+    let mut deadline = published + timeout_ns;
+    while !stop.load(Ordering::Relaxed) {
+        let start = k * period;
+        match link.newest(on_event)?.filter(|c| c.cycle == k) {
+            Some(c) => {
+                cmds.offer(Some(ActuatorCommand {
+                    timestamp_ns: start,
+                    ..c
+                }));
+                cmds.close(hw, k, start, start + period, on_event);
+            }
+            None => {
+                let now = now_ns();
+                if now < deadline {
+                    if now - published >= spin_ns {
+                        sleep_for(sleep_ns.min(deadline - now));
+                    } else {
+                        std::hint::spin_loop();
+                    }
+                    continue;
+                }
+                cmds.lose(hw, k, start, on_event);
+            }
+        }
+        k += 1;
+        let y = hw.latch_m(k * period);
+        published = publish(
+            filter,
+            encoder,
+            sample(k, now_ns(), y, cmds),
+            &mut cmds.counters,
+        );
+        deadline = if cmds.lost() {
+            // Self-clocked: absolute deadlines; after a stall resynchronise, never catch up.
+            let next = deadline + period;
+            if published > next {
+                published + period
+            } else {
+                next
+            }
+        } else {
+            published + timeout_ns
+        };
+    }
+    Ok(())
+}
+
+fn sample(k: u64, t_ns: u64, y: f64, cmds: &Commands) -> EncoderSample {
+    EncoderSample {
+        cycle: k,
+        timestamp_ns: t_ns,
+        position_m: y,
+        applied_force_n: cmds.applied_n,
+        flags: cmds.sample_flags(),
+        reserved: 0,
+    }
+}
+
+/// Publishes `s` as the filter says; returns the time it went out.
+fn publish<F: SampleFilter>(
+    filter: &mut F,
+    encoder: &Publisher<ipc::Service, EncoderSample, ()>,
+    s: EncoderSample,
     c: &mut Counters,
 ) -> u64 {
-    let sample = EncoderSample {
-        cycle: k,
-        timestamp_ns: monotonic_ns(),
-        position_m: hw.read_position_m(),
-        applied_force_n: applied,
-        flags,
-        reserved: 0,
-    };
-    let out = match filter.filter(sample) {
+    let out = match filter.filter(s) {
         Publish::Now(s) => Some(s),
         Publish::Drop => None,
-        Publish::Late(s, us) => {
-            sleep_ns(us * 1000);
-            Some(s)
-        }
-        Publish::Freeze(s, us) => {
-            sleep_ns(us * 1000);
+        Publish::Late(s, us) | Publish::Freeze(s, us) => {
+            sleep_for(us * 1000);
             Some(s)
         }
     };
@@ -216,15 +513,116 @@ fn publish<H: Hardware, F: SampleFilter>(
             c.samples += 1;
         }
     }
-    monotonic_ns()
+    now_ns()
 }
 
-/// Sleeps `ns` on CLOCK_MONOTONIC.
-pub fn sleep_ns(ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
-    };
-    // SAFETY: a relative sleep with a valid timespec; an interruption just ends it early.
-    unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, 0, &ts, std::ptr::null_mut()) };
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A stand-in for the I/O that records what the adapter asked of it.
+    #[derive(Default)]
+    struct FakeHardware {
+        /// (force, at, safe) per drive.
+        driven: Vec<(f64, u64, bool)>,
+    }
+
+    impl Hardware for FakeHardware {
+        fn latch_m(&mut self, _t_ns: u64) -> f64 {
+            0.0
+        }
+        fn drive(&mut self, force_n: f64, at_ns: u64) {
+            self.driven.push((force_n, at_ns, false));
+        }
+        fn drive_safe(&mut self, force_n: f64, at_ns: u64) {
+            self.driven.push((force_n, at_ns, true));
+        }
+    }
+
+    const T: u64 = 200_000;
+
+    fn command(cycle: u64, at_ns: u64, force_n: f64) -> Option<ActuatorCommand> {
+        Some(ActuatorCommand {
+            cycle,
+            timestamp_ns: at_ns,
+            force_n,
+            flags: command_flags::ENABLED,
+            reserved: 0,
+        })
+    }
+
+    /// Closes period `k` of a plant started at 0, with `newest` read at its end.
+    fn period(c: &mut Commands, hw: &mut FakeHardware, k: u64, newest: Option<ActuatorCommand>) {
+        c.offer(newest);
+        c.close(hw, k, k * T, (k + 1) * T, &mut |_| {});
+    }
+
+    #[test]
+    fn a_command_takes_effect_at_its_stamp_inside_its_period() {
+        let (mut c, mut hw) = (Commands::new(100), FakeHardware::default());
+        period(&mut c, &mut hw, 0, command(0, 30_000, 5.0));
+        assert_eq!(hw.driven, vec![(5.0, 30_000, false)]);
+        assert_eq!((c.counters.commands, c.counters.late_commands), (1, 0));
+        assert_eq!(c.sample_flags(), 0);
+    }
+
+    #[test]
+    fn a_command_that_misses_its_period_takes_effect_in_the_next_and_is_late() {
+        let (mut c, mut hw) = (Commands::new(100), FakeHardware::default());
+        period(&mut c, &mut hw, 0, command(0, 30_000, 5.0));
+        // Written after the end of period 1: period 1 keeps 5 N.
+        period(&mut c, &mut hw, 1, command(1, 2 * T + 10_000, 7.0));
+        assert_eq!(hw.driven.len(), 1, "{:?}", hw.driven);
+        // It takes effect in period 2, at its stamp, counted late.
+        period(&mut c, &mut hw, 2, None);
+        assert_eq!(hw.driven[1], (7.0, 2 * T + 10_000, false));
+        assert_eq!((c.counters.commands, c.counters.late_commands), (2, 1));
+    }
+
+    #[test]
+    fn the_same_command_read_twice_is_applied_once() {
+        let (mut c, mut hw) = (Commands::new(100), FakeHardware::default());
+        period(&mut c, &mut hw, 0, command(0, 30_000, 5.0));
+        period(&mut c, &mut hw, 1, command(0, 30_000, 5.0));
+        assert_eq!(hw.driven.len(), 1);
+        assert_eq!(c.counters.commands, 1);
+    }
+
+    #[test]
+    fn without_commands_for_the_timeout_the_plant_gets_its_safe_input() {
+        let (mut c, mut hw) = (Commands::new(3), FakeHardware::default());
+        let mut events = Vec::new();
+        let mut on = |e: Event| events.push(format!("{e:?}"));
+        c.offer(command(0, 10_000, 5.0));
+        c.close(&mut hw, 0, 0, T, &mut on);
+        for k in 1..=3 {
+            c.close(&mut hw, k, k * T, (k + 1) * T, &mut on);
+            assert_eq!(c.sample_flags(), 0, "period {k} is within the timeout");
+        }
+        c.close(&mut hw, 4, 4 * T, 5 * T, &mut on);
+        assert_eq!(hw.driven.last(), Some(&(0.0, 4 * T, true)));
+        assert_eq!(c.sample_flags(), encoder_flags::NO_COMMAND);
+        assert_eq!((c.counters.command_losses, c.applied_n), (1, 0.0));
+        // A command again: back on it, and said so.
+        c.offer(command(5, 5 * T + 20_000, 6.0));
+        c.close(&mut hw, 5, 5 * T, 6 * T, &mut on);
+        assert_eq!(hw.driven.last(), Some(&(6.0, 5 * T + 20_000, false)));
+        assert_eq!(c.sample_flags(), 0);
+        assert!(events[0].starts_with("CommandsResumed"), "{events:?}");
+        assert!(events[1].starts_with("CommandsLost"), "{events:?}");
+        assert!(events[2].starts_with("CommandsResumed"), "{events:?}");
+    }
+
+    #[test]
+    fn a_safe_command_goes_to_the_safe_input_and_a_non_finite_one_is_zero() {
+        let (mut c, mut hw) = (Commands::new(100), FakeHardware::default());
+        let mut safe = command(0, 10_000, 3.0);
+        safe.as_mut().unwrap().flags = command_flags::SAFE;
+        period(&mut c, &mut hw, 0, safe);
+        period(&mut c, &mut hw, 1, command(1, T + 10_000, f64::NAN));
+        assert_eq!(
+            hw.driven,
+            vec![(3.0, 10_000, true), (0.0, T + 10_000, false)]
+        );
+    }
 }

@@ -95,12 +95,13 @@ impl Default for WatchdogSection {
     }
 }
 
-/// How to wait for the next command.
+/// Lockstep (`--clock lockstep`): how to wait for the command of each sample. On its own
+/// clock the plant waits for nothing.
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PollSection {
     /// Busy-poll this long after publishing a sample, µs (a lockstep daemon answers within
-    /// a few µs; a realtime one a period later).
+    /// a few µs).
     pub spin_us: u64,
     /// Then sleep this long between polls, µs.
     pub sleep_us: u64,
@@ -282,5 +283,5 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
 }
 /// One line from a TOML error: file, line, the line's text and the reason.
 fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> String {
-    ipc_types::located_error(file, text, e.span().map(|s| s.start), e.message())
+    servo_rt::config_error::located_error(file, text, e.span().map(|s| s.start), e.message())
 }

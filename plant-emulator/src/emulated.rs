@@ -1,16 +1,30 @@
 //! The emulated hardware: a `control::stage::Stage` (plant, disturbances, seeded noise,
 //! extra delay) behind the [`Hardware`] boundary, and the fault injector.
 
-use control::stage::{Disturbance, LinearPlant, Stage, StageConfig, Step};
+use control::stage::{DelayedInputPlant, Disturbance, Stage, StageConfig, Step};
 use ipc_types::EncoderSample;
 
 use crate::adapter::{Hardware, Publish, SampleFilter};
 use crate::config::{Config, FaultKind, FaultSection, StepSection};
 
-/// A stage of one of the papers, with or without a brake.
+/// A stage of one of the papers, with or without a brake, fed as a real stage is: each
+/// period integrates the input in effect at its start until the next one took over (the
+/// exact zero-order hold with a fractional input delay).
 pub struct EmulatedStage {
     plant: Plant,
     brake: bool,
+    /// The start of the current period, ns (none before the first latch).
+    period_start_ns: Option<u64>,
+    /// The input in effect at the start of the current period.
+    input: Input,
+    /// The input that took over inside it, and when.
+    change: Option<(Input, u64)>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Input {
+    Force(f64),
+    Brake,
 }
 
 /// One of the two stages; built once and stepped in place, so the size difference of
@@ -18,14 +32,44 @@ pub struct EmulatedStage {
 #[allow(clippy::large_enum_variant)]
 enum Plant {
     /// Seed 000: the 8th-order wafer stage.
-    Wafer(Stage<LinearPlant<8>>),
+    Wafer(Stage<DelayedInputPlant<8>>),
     /// Seed 002: the linear-motor stage K/(s(s + Tv)).
-    LinearMotor(Stage<LinearPlant<2>>),
+    LinearMotor(Stage<DelayedInputPlant<2>>),
 }
 
 impl EmulatedStage {
     fn with(plant: Plant, brake: bool) -> Self {
-        Self { plant, brake }
+        Self {
+            plant,
+            brake,
+            period_start_ns: None,
+            // No loop drives it yet: the safe input.
+            input: if brake {
+                Input::Brake
+            } else {
+                Input::Force(0.0)
+            },
+            change: None,
+        }
+    }
+
+    /// Integrates the period that ends now: the input in effect, then the change (if any)
+    /// from its instant on.
+    fn close_period(&mut self, start_ns: u64) {
+        let (input, at_ns) = self.change.take().unwrap_or((self.input, start_ns));
+        let delay_s = at_ns.saturating_sub(start_ns) as f64 * 1e-9;
+        match input {
+            // The brake takes every force; on release the stage starts at rest.
+            Input::Brake => match &mut self.plant {
+                Plant::Wafer(s) => s.hold(),
+                Plant::LinearMotor(s) => s.hold(),
+            },
+            Input::Force(f) => match &mut self.plant {
+                Plant::Wafer(s) => s.apply_delayed(f, delay_s),
+                Plant::LinearMotor(s) => s.apply_delayed(f, delay_s),
+            },
+        }
+        self.input = input;
     }
 
     /// Builds the stage of `config`; returns it with its sample time in s.
@@ -56,7 +100,7 @@ impl EmulatedStage {
                     None => control::models::seed000(),
                 };
                 let plant = model
-                    .plant_fixed()
+                    .delayed_plant()
                     .map_err(|e| format!("plant.model_file: {e}"))?;
                 let period = model.period_s();
                 if let Some(r) = config.file.plant.rate_hz {
@@ -67,7 +111,7 @@ impl EmulatedStage {
                         ));
                     }
                 }
-                let stage = Stage::new(LinearPlant::new(plant), period, stage_config);
+                let stage = Stage::new(plant, period, stage_config);
                 Ok((Self::with(Plant::Wafer(stage), s.brake_when_safe), period))
             }
             "seed002" => {
@@ -77,7 +121,9 @@ impl EmulatedStage {
                     None => control::models::seed002(),
                 };
                 let period = 1.0 / config.file.plant.rate_hz.unwrap_or(10_000.0);
-                let plant = model.plant(period).map_err(|e| format!("plant: {e}"))?;
+                let plant = model
+                    .delayed_plant(period)
+                    .map_err(|e| format!("plant: {e}"))?;
                 let stage = Stage::new(plant, period, stage_config);
                 Ok((
                     Self::with(Plant::LinearMotor(stage), s.brake_when_safe),
@@ -90,26 +136,27 @@ impl EmulatedStage {
 }
 
 impl Hardware for EmulatedStage {
-    fn read_position_m(&mut self) -> f64 {
+    fn latch_m(&mut self, t_ns: u64) -> f64 {
+        if let Some(start) = self.period_start_ns.replace(t_ns) {
+            self.close_period(start);
+        }
         match &mut self.plant {
             Plant::Wafer(s) => s.measure().measured_m,
             Plant::LinearMotor(s) => s.measure().measured_m,
         }
     }
 
-    fn apply_force_n(&mut self, force_n: f64) {
-        match &mut self.plant {
-            Plant::Wafer(s) => s.apply(force_n),
-            Plant::LinearMotor(s) => s.apply(force_n),
-        }
+    fn drive(&mut self, force_n: f64, at_ns: u64) {
+        self.change = Some((Input::Force(force_n), at_ns));
     }
 
-    fn apply_safe(&mut self, force_n: f64) {
-        match (&mut self.plant, self.brake) {
-            (Plant::Wafer(s), true) => s.hold(),
-            (Plant::LinearMotor(s), true) => s.hold(),
-            (_, false) => self.apply_force_n(force_n),
-        }
+    fn drive_safe(&mut self, force_n: f64, at_ns: u64) {
+        let input = if self.brake {
+            Input::Brake
+        } else {
+            Input::Force(force_n)
+        };
+        self.change = Some((input, at_ns));
     }
 }
 

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use crossbeam_queue::ArrayQueue;
 use tracing::{error, info, warn};
 
 /// Emulates a motion stage (model, disturbances, seeded noise, fault injection) for a servo-daemon, over iceoryx2.
@@ -16,16 +17,24 @@ struct Cli {
     /// The emulator's TOML config (see deploy/config/).
     #[arg(long)]
     config: PathBuf,
+    /// Who paces the cycles: the plant's own timer, as hardware does (`realtime`), or each
+    /// sample waiting for the daemon's command of the one before (`lockstep`, with
+    /// `servo-daemon --clock lockstep`: bit-identical runs).
+    #[arg(long, value_enum, default_value_t = ClockArg::Realtime)]
+    clock: ClockArg,
     /// Speak another protocol version (tests of the version check only).
     #[arg(long, hide = true, default_value_t = ipc_types::PROTOCOL_VERSION)]
     protocol_version: u32,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ClockArg {
+    Realtime,
+    Lockstep,
+}
+
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
+    servo_rt::logging::init();
     let cli = Cli::parse();
     match run(&cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -42,125 +51,112 @@ fn run(cli: &Cli) -> Result<(), String> {
     let (mut stage, period_s) =
         emulated::EmulatedStage::build(&config).map_err(|e| format!("{shown}: {e}"))?;
     let axis = &config.file.axis;
-    let stop = ipc_types::signals::install();
-    // 1 ns timer slack: the default 50 µs would be added to every poll sleep.
-    // SAFETY: prctl with an integer argument.
-    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
-    realtime(&config.file.realtime);
+    let stop = servo_rt::signals::install();
+    // The cycle never logs: its events go through a queue to a thread that does (started
+    // before this thread turns real-time, so that it does not inherit that).
+    let timeout_cycles = config.file.watchdog.command_timeout_cycles;
+    let events = std::sync::Arc::new(ArrayQueue::new(64));
+    let logger = spawn_event_log(std::sync::Arc::clone(&events), stop, timeout_cycles);
+    let rt = servo_rt::thread::setup_current(servo_rt::RtRequest {
+        cpu: config.file.realtime.cpu,
+        priority: config.file.realtime.priority,
+        prefault_stack_bytes: 0,
+    });
+    if !rt.ok() {
+        warn!(
+            "real-time setup incomplete ({}); running without it",
+            rt.reasons()
+        );
+    }
 
     ipc_types::services::cleanup_and_count_alive("");
     let node =
         ipc_types::services::node(&format!("plant-emulator.{axis}")).map_err(|e| e.to_string())?;
-    let encoder = ipc_types::services::encoder_publisher(&node, axis, cli.protocol_version)
+    let ports = ipc_types::AxisPorts::with_protocol(&node, axis, cli.protocol_version);
+    // One plant side per axis: a second would interleave its samples with the first's.
+    let encoder = ports
+        .encoder()
+        .sole_publisher()
         .map_err(|e| e.to_string())?;
-    // The command channel is created by the daemon: open it now if it exists, else retry.
-    let protocol = cli.protocol_version;
-    let mut reader =
-        ipc_types::services::command_reader(&node, axis, protocol).map_err(|e| e.to_string())?;
-    let mut last_try = std::time::Instant::now();
-    let mut failure: Option<String> = None;
-
+    let period_ns = (period_s * 1e9).round() as u64;
     let timing = adapter::Timing {
-        period_ns: (period_s * 1e9).round() as u64,
-        command_timeout_cycles: config.file.watchdog.command_timeout_cycles,
-        spin_ns: config.file.poll.spin_us * 1000,
-        sleep_ns: config.file.poll.sleep_us * 1000,
+        period_ns,
+        command_timeout_cycles: timeout_cycles,
+        pace: match cli.clock {
+            ClockArg::Realtime => adapter::Pace::Own,
+            ClockArg::Lockstep => adapter::Pace::Lockstep {
+                spin_ns: config.file.poll.spin_us * 1000,
+                sleep_ns: config.file.poll.sleep_us * 1000,
+            },
+        },
     };
+    // The command channel is created by the daemon: open it now if it exists, else later.
+    let give_up = std::time::Duration::from_nanos(period_ns * timing.command_timeout_cycles);
+    let mut link = adapter::CommandLink::open(&ports, give_up).map_err(|e| e.to_string())?;
     let mut faults = emulated::FaultInjector::new(config.file.fault.clone(), period_s);
     info!(
-        "plant-emulator: axis {axis}, model {}, period {:.1} µs, zero force after {} cycles without a command",
+        "plant-emulator: axis {axis}, model {}, period {:.1} µs, {} clock, safe input after {} cycles without a command",
         config.file.plant.model,
         period_s * 1e6,
+        match cli.clock {
+            ClockArg::Realtime => "its own",
+            ClockArg::Lockstep => "lockstep",
+        },
         timing.command_timeout_cycles
     );
-    // A daemon that stopped commanding is gone: close the reader so that its blackboard can
-    // go away and a new daemon can create a fresh one (the plant contract).
-    let mut last_cycle = u64::MAX;
-    let mut last_change = std::time::Instant::now();
-    let give_up = std::time::Duration::from_nanos(timing.period_ns * timing.command_timeout_cycles);
-    let newest_command = || {
-        if let Some(r) = &reader {
-            let c = r.read().cycle;
-            if c != last_cycle {
-                last_cycle = c;
-                last_change = std::time::Instant::now();
-            } else if last_change.elapsed() > give_up {
-                reader = None;
-                last_try = std::time::Instant::now();
-            }
-        }
-        if reader.is_none()
-            && failure.is_none()
-            && last_try.elapsed() >= std::time::Duration::from_millis(10)
-        {
-            last_try = std::time::Instant::now();
-            ipc_types::services::cleanup_and_count_alive("");
-            match ipc_types::services::command_reader(&node, axis, protocol) {
-                Ok(r) => {
-                    reader = r;
-                    last_change = std::time::Instant::now();
-                }
-                Err(e) => {
-                    failure = Some(e.to_string());
-                    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-                }
-            }
-        }
-        reader.as_ref().map(|r| r.read())
-    };
-    let counters = adapter::run(
+    let c = adapter::run(
         &mut stage,
         &mut faults,
         &encoder,
-        newest_command,
+        &mut link,
         timing,
         stop,
-        |ev| match ev {
-            adapter::Event::CommandsLost { cycle } => {
-                warn!(
-                    "no command for cycle {cycle} within {} cycles: zero force",
-                    timing.command_timeout_cycles
-                )
-            }
-            adapter::Event::CommandsResumed { cycle } => info!("commands resumed at cycle {cycle}"),
+        |ev| {
+            let _ = events.push(ev);
         },
-    );
+    )
+    .map_err(|e| e.to_string());
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let _ = logger.join();
+    let c = c?;
     info!(
-        "plant-emulator: stopped: {} samples, {} commands, {} zero-force periods",
-        counters.samples, counters.commands, counters.zero_force_periods
+        "plant-emulator: stopped: {} samples, {} commands ({} late), {} periods on the safe input, {} sync instants latched but not published in time, {} stalls past {} ms (taken as paused)",
+        c.samples,
+        c.commands,
+        c.late_commands,
+        c.zero_force_periods,
+        c.unpublished,
+        c.paused,
+        adapter::MAX_CATCH_UP_NS as f64 * 1e-6
     );
-    match failure {
-        Some(e) => Err(e),
-        None => Ok(()),
-    }
+    Ok(())
 }
 
-/// Pins the emulator and raises it to SCHED_FIFO as configured; a refusal is one warning.
-fn realtime(rt: &config::RealtimeSection) {
-    if let Some(cpu) = rt.cpu {
-        // SAFETY: a zeroed cpu_set_t with one bit set, passed by pointer with its size.
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-        };
-        if rc != 0 {
-            warn!(
-                "pinning to core {cpu} refused: {}",
-                std::io::Error::last_os_error()
-            );
+fn spawn_event_log(
+    events: std::sync::Arc<ArrayQueue<adapter::Event>>,
+    stop: &'static std::sync::atomic::AtomicBool,
+    timeout_cycles: u64,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        loop {
+            let done = stop.load(std::sync::atomic::Ordering::Relaxed);
+            while let Some(ev) = events.pop() {
+                match ev {
+                    adapter::Event::CommandsLost { cycle } => warn!(
+                        "no command for cycle {cycle} within {timeout_cycles} cycles: safe input"
+                    ),
+                    adapter::Event::CommandsResumed { cycle } => {
+                        info!("commands from cycle {cycle}")
+                    }
+                    adapter::Event::Reconnecting => info!(
+                        "the daemon stopped commanding: looking for its command channel again"
+                    ),
+                }
+            }
+            if done {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
         }
-    }
-    if let Some(p) = rt.priority {
-        let param = libc::sched_param {
-            sched_priority: i32::from(p),
-        };
-        // SAFETY: plain syscall on this thread with a valid parameter.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-            warn!(
-                "SCHED_FIFO {p} refused: {}; running without it",
-                std::io::Error::last_os_error()
-            );
-        }
-    }
+    })
 }

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ipc_types::{EncoderSample, PROTOCOL_VERSION, TraceSample, services};
+use ipc_types::{EncoderSample, TraceSample, services};
 use recorder::codec::Sample;
 use recorder::writer::{RecordingWriter, Rotation, write_options};
 
@@ -38,6 +38,8 @@ fn trace(k: u64) -> TraceSample {
         profile_start_cycle: u64::MAX,
         state: 1,
         flags: 1,
+        wake_ns: 0,
+        command_delay_ns: 0,
     }
 }
 
@@ -111,8 +113,14 @@ fn live_run(recorder: &Path, dir: &Path, rate_hz: f64, secs: f64) -> (u64, u64, 
     let axis = format!("bench-{}-{}", std::process::id(), rate_hz as u64);
     let file = dir.join(format!("{axis}.mcap"));
     let node = services::node(&format!("bench.{axis}")).unwrap();
-    let tp = services::trace_publisher(&node, &axis, PROTOCOL_VERSION).unwrap();
-    let ep = services::encoder_publisher(&node, &axis, PROTOCOL_VERSION).unwrap();
+    let tp = ipc_types::AxisPorts::new(&node, &axis)
+        .trace()
+        .publisher()
+        .unwrap();
+    let ep = ipc_types::AxisPorts::new(&node, &axis)
+        .encoder()
+        .publisher()
+        .unwrap();
     let log = dir.join(format!("{axis}.log"));
     let mut child = Command::new(recorder)
         .args(["--axis", &axis, "record", "--out", file.to_str().unwrap()])

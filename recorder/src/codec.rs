@@ -7,8 +7,8 @@
 //! `profile_start_cycle = u64::MAX` need all 64 bits, which Python and Rust readers keep).
 //! Floats are written in their shortest round-trip form, so a reader parses back the very
 //! bits that were sent; JSON has no NaN or infinity, so those three are written as the
-//! strings `"NaN"`, `"Infinity"` and `"-Infinity"`. Fixed text fields (`law`,
-//! `fault_detail`) are JSON strings. `DurationStats` fields are nested objects.
+//! strings `"NaN"`, `"Infinity"` and `"-Infinity"`. The fixed text field
+//! `fault_detail` is a JSON string. `DurationStats` fields are nested objects.
 //!
 //! Every field list below destructures and rebuilds the whole struct, so a field added to
 //! `ipc-types` fails the build here until it is encoded too.
@@ -174,6 +174,8 @@ json_struct!(TraceSample {
     profile_start_cycle,
     state,
     flags,
+    wake_ns,
+    command_delay_ns,
 });
 json_struct!(GainsReply {
     cycle,
@@ -216,12 +218,17 @@ json_struct!(StatusSample {
     loop_allocations,
     latency,
     compute,
+    command_delay,
+    late_commands,
     position_m,
     error_m,
     command_n,
     realtime_ok,
     clock,
+    gains_past_limit,
+    reserved,
     law,
+    law_mode,
     fault_detail,
 });
 
@@ -487,6 +494,8 @@ mod tests {
             profile_start_cycle: u64::MAX,
             state: 1,
             flags: 9,
+            wake_ns: 0,
+            command_delay_ns: 0,
         }
     }
 
@@ -552,7 +561,7 @@ mod tests {
         let fields: Vec<&String> = v.as_object().unwrap().keys().collect();
         let schema = Stream::Trace.schema();
         let props: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
-        assert_eq!(fields.len(), 16);
+        assert_eq!(fields.len(), 18);
         let mut a = fields.clone();
         let mut b = props.clone();
         a.sort();
@@ -588,16 +597,23 @@ mod tests {
                 ..Default::default()
             },
             compute: DurationStats::default(),
+            command_delay: DurationStats::default(),
+            late_commands: 3,
             position_m: 0.0,
             error_m: 0.0,
             command_n: 0.0,
             realtime_ok: 1,
             clock: 0,
-            law: [0; 32],
+            gains_past_limit: 1,
+            reserved: 0,
+            law: ipc_types::LawKind::Ismc as u32,
+            law_mode: ipc_types::LawMode::Smc as u32,
             fault_detail: [0; 96],
         };
-        ipc_types::put_str(&mut s.law, "ismc \"smc\"");
-        ipc_types::put_str(&mut s.fault_detail, "tracking error limit at cycle 99");
+        ipc_types::put_str(
+            &mut s.fault_detail,
+            "tracking error limit at cycle 99 (\"x\")",
+        );
         let mut out = Vec::new();
         Sample::Status(Box::new(s)).write(&mut out);
         assert_eq!(

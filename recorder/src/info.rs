@@ -5,10 +5,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use ipc_types::GainsReply;
 use serde::Serialize;
 
 use crate::codec::{Event, Sample, Stream};
-use crate::read::{End, Item, scan};
+use crate::read::{ChannelInfo, Damage, End, Item, ScanReport, scan};
 
 /// Events of one kind listed in full; beyond this only counted.
 const LISTED: usize = 50;
@@ -29,7 +30,7 @@ pub struct ChannelSummary {
 }
 
 /// Everything `info` reports.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct FileInfo {
     /// The file.
     pub file: String,
@@ -41,6 +42,8 @@ pub struct FileInfo {
     pub summary: bool,
     /// For a cut-off file: where the readable part ends and why.
     pub truncated: Option<Truncation>,
+    /// Damaged parts that were skipped (what is shown is the rest).
+    pub damaged: Vec<Damage>,
     /// Complete chunks.
     pub chunks: u64,
     /// Metadata records by name (a later record of the same name replaces an earlier one).
@@ -105,70 +108,27 @@ pub fn info(path: &Path) -> Result<FileInfo, String> {
     let mut fi = FileInfo {
         file: shown.clone(),
         bytes: buf.len() as u64,
-        complete: false,
-        summary: false,
-        truncated: None,
-        chunks: 0,
-        metadata: BTreeMap::new(),
-        channels: Vec::new(),
-        messages: 0,
-        log_time_ns: None,
-        duration_s: 0.0,
-        gaps: BTreeMap::new(),
-        gap_events: Vec::new(),
-        gains_changes: Vec::new(),
-        gains: Vec::new(),
-        state_changes: Vec::new(),
-        state_change_count: 0,
-        faults: Vec::new(),
+        ..FileInfo::default()
     };
+    // Channel id -> its place in `fi.channels`.
     let mut index: BTreeMap<u16, usize> = BTreeMap::new();
     let report = scan(&buf, |item| {
         match item {
             Item::Channel(c) => {
                 index.insert(c.id, fi.channels.len());
-                let (schema, encoding) = match &c.schema {
-                    Some((name, enc, _)) => (name.clone(), format!("{enc}/{}", c.message_encoding)),
-                    None => (String::new(), c.message_encoding.clone()),
-                };
-                fi.channels.push(ChannelSummary {
-                    topic: c.topic.clone(),
-                    schema,
-                    encoding,
-                    messages: 0,
-                    log_time_ns: None,
-                });
+                fi.channels.push(channel_summary(&c));
             }
             Item::Message {
                 channel,
                 header,
                 data,
-            } => {
-                if let Some(&i) = index.get(&channel.id) {
-                    let ch = &mut fi.channels[i];
-                    ch.messages += 1;
-                    widen(&mut ch.log_time_ns, header.log_time);
-                }
-                fi.messages += 1;
-                widen(&mut fi.log_time_ns, header.log_time);
-                if channel.stream == Some(Stream::Gains) {
-                    if let Some(Sample::Gains(g)) = Sample::read(Stream::Gains, data) {
-                        if !fi.gains.iter().any(|v| v.version == g.version) {
-                            fi.gains.push(GainsValues {
-                                version: g.version,
-                                effective_cycle: g.effective_cycle,
-                                kappa: g.kappa,
-                                eps: g.eps,
-                            });
-                        }
-                    }
-                }
-                if channel.stream == Some(Stream::Events) {
-                    if let Ok(ev) = serde_json::from_slice::<Event>(data) {
-                        note_event(&mut fi, ev);
-                    }
-                }
-            }
+            } => note_message(
+                &mut fi,
+                index.get(&channel.id).copied(),
+                channel,
+                header.log_time,
+                data,
+            ),
             Item::Metadata(m) => {
                 fi.metadata.insert(m.name.clone(), m.metadata.clone());
             }
@@ -177,18 +137,79 @@ pub fn info(path: &Path) -> Result<FileInfo, String> {
         true
     })
     .map_err(|e| format!("{shown}: {e}"))?;
+    note_end(&mut fi, report);
+    Ok(fi)
+}
+
+/// A channel as defined, before its messages are counted.
+fn channel_summary(c: &ChannelInfo) -> ChannelSummary {
+    let (schema, encoding) = match &c.schema {
+        Some((name, enc, _)) => (name.clone(), format!("{enc}/{}", c.message_encoding)),
+        None => (String::new(), c.message_encoding.clone()),
+    };
+    ChannelSummary {
+        topic: c.topic.clone(),
+        schema,
+        encoding,
+        messages: 0,
+        log_time_ns: None,
+    }
+}
+
+/// Counts a message (in its channel, at `slot` in `fi.channels`, if it was defined) and
+/// takes in what gains and event messages say.
+fn note_message(
+    fi: &mut FileInfo,
+    slot: Option<usize>,
+    channel: &ChannelInfo,
+    log_time: u64,
+    data: &[u8],
+) {
+    if let Some(i) = slot {
+        let ch = &mut fi.channels[i];
+        ch.messages += 1;
+        widen(&mut ch.log_time_ns, log_time);
+    }
+    fi.messages += 1;
+    widen(&mut fi.log_time_ns, log_time);
+    if channel.stream == Some(Stream::Gains) {
+        if let Some(Sample::Gains(g)) = Sample::read(Stream::Gains, data) {
+            note_gains(fi, &g);
+        }
+    }
+    if channel.stream == Some(Stream::Events) {
+        if let Ok(ev) = serde_json::from_slice::<Event>(data) {
+            note_event(fi, ev);
+        }
+    }
+}
+
+/// The gains of a version not seen before.
+fn note_gains(fi: &mut FileInfo, g: &GainsReply) {
+    if !fi.gains.iter().any(|v| v.version == g.version) {
+        fi.gains.push(GainsValues {
+            version: g.version,
+            effective_cycle: g.effective_cycle,
+            kappa: g.kappa,
+            eps: g.eps,
+        });
+    }
+}
+
+/// What the scan found about the file as a whole.
+fn note_end(fi: &mut FileInfo, report: ScanReport) {
     fi.chunks = report.chunks;
+    fi.damaged = report.damage;
     match report.end {
         End::Complete { summary } => {
             fi.complete = true;
             fi.summary = summary;
         }
-        End::Truncated { offset, reason } => fi.truncated = Some(Truncation { offset, reason }),
+        End::CutOff { at, reason } => fi.truncated = Some(Truncation { offset: at, reason }),
     }
     if let Some((a, b)) = fi.log_time_ns {
         fi.duration_s = (b - a) as f64 * 1e-9;
     }
-    Ok(fi)
 }
 
 fn note_event(fi: &mut FileInfo, ev: Event) {
@@ -229,6 +250,18 @@ pub fn render(fi: &FileInfo) -> String {
         s.push_str(&l);
         s.push('\n');
     };
+    render_file(fi, &mut line);
+    render_origin(fi, &mut line);
+    render_contents(fi, &mut line);
+    render_gaps(fi, &mut line);
+    render_gains(fi, &mut line);
+    render_states(fi, &mut line);
+    render_faults(fi, &mut line);
+    s
+}
+
+/// The file, whether it is whole and what was skipped.
+fn render_file(fi: &FileInfo, line: &mut impl FnMut(String)) {
     line(format!(
         "file:      {} ({} bytes, {} chunks)",
         fi.file, fi.bytes, fi.chunks
@@ -247,6 +280,13 @@ pub fn render(fi: &FileInfo) -> String {
             t.offset, t.reason
         )),
     }
+    for d in &fi.damaged {
+        line(format!("damaged:   {d}; skipped, what follows is the rest"));
+    }
+}
+
+/// Who recorded it, from the metadata.
+fn render_origin(fi: &FileInfo, line: &mut impl FnMut(String)) {
     if let Some(r) = fi.metadata.get("recorder") {
         let get = |k: &str| r.get(k).map(String::as_str).unwrap_or("?");
         line(format!(
@@ -272,6 +312,10 @@ pub fn render(fi: &FileInfo) -> String {
             c.get("path").map(String::as_str).unwrap_or("?")
         ));
     }
+}
+
+/// Time range, message count and channels.
+fn render_contents(fi: &FileInfo, line: &mut impl FnMut(String)) {
     match fi.log_time_ns {
         Some((a, b)) => line(format!(
             "time:      {a} .. {b} ns (CLOCK_MONOTONIC), {:.3} s",
@@ -287,6 +331,9 @@ pub fn render(fi: &FileInfo) -> String {
             c.topic, c.messages, c.schema, c.encoding
         ));
     }
+}
+
+fn render_gaps(fi: &FileInfo, line: &mut impl FnMut(String)) {
     if fi.gaps.is_empty() {
         line("gaps:      none".into());
     } else {
@@ -310,6 +357,10 @@ pub fn render(fi: &FileInfo) -> String {
             }
         }
     }
+}
+
+/// The gains changes and the values of each version.
+fn render_gains(fi: &FileInfo, line: &mut impl FnMut(String)) {
     line(format!("gains:     {} changes", fi.gains_changes.len()));
     for ev in &fi.gains_changes {
         if let Event::GainsChange {
@@ -329,12 +380,18 @@ pub fn render(fi: &FileInfo) -> String {
             g.version, g.kappa, g.eps, g.effective_cycle
         ));
     }
+}
+
+fn render_states(fi: &FileInfo, line: &mut impl FnMut(String)) {
     line(format!("states:    {} changes", fi.state_change_count));
     for ev in &fi.state_changes {
         if let Event::StateChange { cycle, from, to } = ev {
             line(format!("  cycle {cycle}: {from} -> {to}"));
         }
     }
+}
+
+fn render_faults(fi: &FileInfo, line: &mut impl FnMut(String)) {
     line(format!("faults:    {}", fi.faults.len()));
     for ev in &fi.faults {
         if let Event::Fault {
@@ -346,5 +403,4 @@ pub fn render(fi: &FileInfo) -> String {
             line(format!("  cycle {cycle}: {cause} ({detail})"));
         }
     }
-    s
 }

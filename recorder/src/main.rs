@@ -1,7 +1,7 @@
 //! recorder: records every stream of a servo axis to MCAP, and shows, replays and recovers
 //! recordings.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -43,6 +43,9 @@ enum Command {
         /// As one JSON object.
         #[arg(long)]
         json: bool,
+        /// Show a recording with damaged chunks without them (else it is an error).
+        #[arg(long)]
+        skip_damaged: bool,
     },
     /// Publish a recording on the services of its axis (or of --axis) again.
     Replay {
@@ -54,8 +57,11 @@ enum Command {
         /// Ignore the recorded times: recorded order, as fast as subscribers keep up.
         #[arg(long)]
         lockstep: bool,
+        /// Replay a recording with damaged chunks without them (else it is refused).
+        #[arg(long)]
+        skip_damaged: bool,
     },
-    /// Copy every complete chunk of a cut-off recording into a valid file.
+    /// Copy every intact chunk of a cut-off or damaged recording into a valid file.
     Recover {
         /// The damaged recording.
         input: PathBuf,
@@ -129,7 +135,6 @@ fn run(cli: Cli) -> Result<(), String> {
             daemon_config,
         } => {
             let axis = cli.axis.ok_or("record needs --axis")?;
-            let stop = ipc_types::signals::install();
             let cfg = record::RecordConfig {
                 axis,
                 out,
@@ -139,36 +144,22 @@ fn run(cli: Cli) -> Result<(), String> {
                 },
                 daemon_config,
             };
-            let totals = record::record(&cfg, stop)?;
-            println!("{}", summary_line(&totals));
-            Ok(())
+            run_record(&cfg)
         }
-        Command::Info { file, json } => {
-            let fi = info::info(&file)?;
-            if json {
-                println!("{}", serde_json::to_string(&fi).map_err(|e| e.to_string())?);
-            } else {
-                print!("{}", info::render(&fi));
-            }
-            if let Some(t) = &fi.truncated {
-                eprintln!(
-                    "recorder: {} is cut off at byte {} ({}); shown is the readable part; `recorder recover` saves it",
-                    file.display(),
-                    t.offset,
-                    t.reason
-                );
-            }
-            Ok(())
-        }
+        Command::Info {
+            file,
+            json,
+            skip_damaged,
+        } => run_info(&file, json, skip_damaged),
         Command::Replay {
             file,
             speed,
             lockstep,
+            skip_damaged,
         } => {
             if !(speed.is_finite() && speed > 0.0) {
                 return Err(format!("--speed {speed}: must be a positive number"));
             }
-            let stop = ipc_types::signals::install();
             let cfg = replay::ReplayConfig {
                 file,
                 axis: cli.axis,
@@ -177,49 +168,112 @@ fn run(cli: Cli) -> Result<(), String> {
                 } else {
                     replay::Pace::Speed(speed)
                 },
+                skip_damaged,
             };
-            let r = replay::replay(&cfg, stop)?;
-            let counts: Vec<String> = r
-                .published
-                .iter()
-                .map(|(k, v)| format!("{k} {v}"))
-                .collect();
-            println!("replayed on axis {}: {}", r.axis, counts.join(", "));
-            if let Some(t) = r.truncated {
-                eprintln!("recorder: the recording is cut off, replayed up to the cut: {t}");
-            }
-            if r.interrupted {
-                eprintln!("recorder: replay interrupted");
-            }
-            Ok(())
+            run_replay(&cfg)
         }
-        Command::Recover { input, output } => {
-            let r = recover::recover(&input, &output)?;
-            if r.input_complete {
-                println!(
-                    "{} was complete: copied {} messages, {} metadata records to {}; nothing lost",
-                    input.display(),
-                    r.messages,
-                    r.metadata,
-                    output.display()
-                );
-            } else {
-                println!(
-                    "recovered {} messages from {} complete chunks and {} metadata records into {}; lost: the last {} bytes of {} ({}), and whatever the recorder had not yet written out (at most one chunk, {} KiB of messages); last recovered log time {} ns",
-                    r.messages,
-                    r.chunks,
-                    r.metadata,
-                    output.display(),
-                    r.lost_bytes,
-                    input.display(),
-                    r.reason.as_deref().unwrap_or("?"),
-                    writer::CHUNK_BYTES / 1024,
-                    r.last_log_time_ns.map_or("none".into(), |t| t.to_string()),
-                );
-            }
-            Ok(())
-        }
+        Command::Recover { input, output } => run_recover(&input, &output),
     }
+}
+
+fn run_record(cfg: &record::RecordConfig) -> Result<(), String> {
+    let stop = servo_rt::signals::install();
+    let totals = record::record(cfg, stop)?;
+    println!("{}", summary_line(&totals));
+    Ok(())
+}
+
+fn run_info(file: &Path, json: bool, skip_damaged: bool) -> Result<(), String> {
+    let fi = info::info(file)?;
+    if !fi.damaged.is_empty() && !skip_damaged {
+        return Err(format!(
+            "{}: {}; `--skip-damaged` shows the rest, `recorder recover` saves every intact chunk",
+            file.display(),
+            recorder::read::Damaged(fi.damaged)
+        ));
+    }
+    if json {
+        println!("{}", serde_json::to_string(&fi).map_err(|e| e.to_string())?);
+    } else {
+        print!("{}", info::render(&fi));
+    }
+    for d in &fi.damaged {
+        eprintln!("recorder: {}: skipped: {d}", file.display());
+    }
+    if let Some(t) = &fi.truncated {
+        eprintln!(
+            "recorder: {} is cut off at byte {} ({}); shown is the readable part; `recorder recover` saves it",
+            file.display(),
+            t.offset,
+            t.reason
+        );
+    }
+    Ok(())
+}
+
+fn run_replay(cfg: &replay::ReplayConfig) -> Result<(), String> {
+    let stop = servo_rt::signals::install();
+    let r = replay::replay(cfg, stop)?;
+    let counts: Vec<String> = r
+        .published
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
+    println!("replayed on axis {}: {}", r.axis, counts.join(", "));
+    for d in &r.skipped {
+        eprintln!("recorder: skipped: {d}");
+    }
+    if let Some(t) = r.truncated {
+        eprintln!("recorder: the recording is cut off, replayed up to the cut: {t}");
+    }
+    if r.interrupted {
+        eprintln!("recorder: replay interrupted");
+    }
+    Ok(())
+}
+
+fn run_recover(input: &Path, output: &Path) -> Result<(), String> {
+    let r = recover::recover(input, output)?;
+    for d in &r.dropped {
+        eprintln!("recorder: {}: dropped: {d}", input.display());
+    }
+    if r.input_complete && r.dropped.is_empty() {
+        println!(
+            "{} was complete: copied {} messages, {} metadata records to {}; nothing lost",
+            input.display(),
+            r.messages,
+            r.metadata,
+            output.display()
+        );
+    } else {
+        println!(
+            "recovered {} messages from {} intact chunks and {} metadata records into {}; lost: {}; last recovered log time {} ns",
+            r.messages,
+            r.chunks,
+            r.metadata,
+            output.display(),
+            lost_parts(&r, input),
+            r.last_log_time_ns.map_or("none".into(), |t| t.to_string()),
+        );
+    }
+    Ok(())
+}
+
+/// What a recovery could not save, for its summary line.
+fn lost_parts(r: &recover::Recovery, input: &Path) -> String {
+    let mut lost = Vec::new();
+    if !r.dropped.is_empty() {
+        lost.push(format!("{} damaged parts (listed above)", r.dropped.len()));
+    }
+    if let Some(reason) = &r.reason {
+        lost.push(format!(
+            "the last {} bytes of {} ({reason}), and whatever the recorder had not yet written out (at most one chunk, {} KiB of messages)",
+            r.lost_bytes,
+            input.display(),
+            writer::CHUNK_BYTES / 1024,
+        ));
+    }
+    lost.join("; ")
 }
 
 fn summary_line(t: &writer::Totals) -> String {

@@ -14,8 +14,10 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use ipc_types::services::{self, RECORD_BUFFER};
-use ipc_types::{PROTOCOL_VERSION, Topic};
+use ipc_types::services::{self, CommandReader, RECORD_BUFFER};
+use ipc_types::{
+    AxisPorts, EncoderSample, PROTOCOL_VERSION, SetpointSample, StatusSample, TraceSample,
+};
 use mcap::records::Metadata;
 
 use crate::codec::Sample;
@@ -60,7 +62,7 @@ fn start_metadata(cfg: &RecordConfig) -> Result<Vec<Metadata>, String> {
                 "clock".into(),
                 "log_time: the message's own CLOCK_MONOTONIC timestamp; publish_time: CLOCK_MONOTONIC at receipt".into(),
             ),
-            ("monotonic_at_start_ns".into(), ipc_types::monotonic_ns().to_string()),
+            ("monotonic_at_start_ns".into(), servo_rt::now_ns().to_string()),
             ("unix_at_start_ns".into(), unix_ns().to_string()),
         ]),
     }];
@@ -83,11 +85,11 @@ fn daemon_metadata(s: &ipc_types::StatusSample) -> Metadata {
     Metadata {
         name: "daemon".into(),
         metadata: BTreeMap::from([
-            ("law".into(), ipc_types::get_str(&s.law).to_string()),
+            ("law".into(), s.law_name()),
             ("rate_hz".into(), s.rate_hz.to_string()),
             (
                 "clock".into(),
-                if s.clock == 1 { "lockstep" } else { "realtime" }.to_string(),
+                ipc_types::ClockKind::name_of(s.clock).to_string(),
             ),
             ("protocol".into(), s.protocol.to_string()),
             ("realtime_ok".into(), (s.realtime_ok == 1).to_string()),
@@ -99,79 +101,22 @@ fn daemon_metadata(s: &ipc_types::StatusSample) -> Metadata {
 pub fn record(cfg: &RecordConfig, stop: &AtomicBool) -> Result<Totals, String> {
     let axis = cfg.axis.as_str();
     let writer = RecordingWriter::create(&cfg.out, axis, cfg.rotation, start_metadata(cfg)?)?;
-    let e = |e: ipc_types::IpcError| e.to_string();
-    let node = services::node(&format!("recorder.{axis}")).map_err(e)?;
-    let trace = services::trace_subscriber(&node, axis, PROTOCOL_VERSION).map_err(e)?;
-    let encoder =
-        services::subscriber(&node, axis, Topic::Encoder, PROTOCOL_VERSION, RECORD_BUFFER)
-            .map_err(e)?;
-    let setpoint = services::subscriber(
-        &node,
-        axis,
-        Topic::Setpoint,
-        PROTOCOL_VERSION,
-        RECORD_BUFFER,
-    )
-    .map_err(e)?;
-    let status = services::status_subscriber(&node, axis, PROTOCOL_VERSION).map_err(e)?;
-    let mut command = services::command_reader(&node, axis, PROTOCOL_VERSION).map_err(e)?;
+    let node = services::node(&format!("recorder.{axis}")).map_err(|e| e.to_string())?;
+    let mut sources = Sources::open(&node, axis)?;
 
     // Tests and operators wait for this line: from here on nothing published is missed.
     tracing::info!("recording axis {axis} to {}", cfg.out.display());
     let (tx, rx) = crossbeam_channel::unbounded::<Batch>();
     let failed = Arc::new(AtomicBool::new(false));
-    let writer_failed = Arc::clone(&failed);
-    let writer_thread = std::thread::Builder::new()
-        .name("recorder-writer".into())
-        .spawn(move || {
-            let r = write_loop(writer, &rx);
-            if r.is_err() {
-                writer_failed.store(true, Ordering::Relaxed);
-            }
-            r
-        })
-        .map_err(|e| format!("cannot start the writer thread: {e}"))?;
+    let writer_thread = spawn_writer(writer, rx, Arc::clone(&failed))?;
 
-    let mut gains = GainsWatch::default();
-    let mut last_command: Option<(u64, u64)> = None;
-    let mut last_try = Instant::now();
     let mut batch: Batch = Vec::with_capacity(1024);
     let mut ipc_error = None;
     while !stop.load(Ordering::Relaxed) && !failed.load(Ordering::Relaxed) {
-        let r = (|| -> Result<(), String> {
-            drain(&trace, &mut batch, Sample::Trace)?;
-            drain(&encoder, &mut batch, Sample::Encoder)?;
-            drain(&setpoint, &mut batch, Sample::Setpoint)?;
-            drain(&status, &mut batch, |s| Sample::Status(Box::new(s)))?;
-            Ok(())
-        })();
-        if let Err(err) = r {
+        if let Err(err) = sources.poll(&node, axis, &mut batch) {
             ipc_error = Some(err);
             break;
         }
-        match &command {
-            Some(reader) => {
-                let c = reader.read();
-                let key = (c.cycle, c.timestamp_ns);
-                if c.cycle != u64::MAX && last_command != Some(key) {
-                    last_command = Some(key);
-                    batch.push((Sample::Command(c), ipc_types::monotonic_ns()));
-                }
-            }
-            // The daemon creates the command channel: look for it now and then.
-            None if last_try.elapsed() >= Duration::from_millis(100) => {
-                last_try = Instant::now();
-                match services::command_reader(&node, axis, PROTOCOL_VERSION) {
-                    Ok(c) => command = c,
-                    Err(err) => {
-                        ipc_error = Some(err.to_string());
-                        break;
-                    }
-                }
-            }
-            None => {}
-        }
-        gains.poll(&node, axis, &mut batch);
         if batch.is_empty() {
             std::thread::sleep(IDLE_SLEEP);
         } else {
@@ -188,6 +133,115 @@ pub fn record(cfg: &RecordConfig, stop: &AtomicBool) -> Result<Totals, String> {
     match ipc_error {
         Some(err) => Err(err),
         None => Ok(totals),
+    }
+}
+
+/// Starts the writer thread on `rx`; it sets `failed` when it gives up, so the receive loop
+/// stops too.
+fn spawn_writer(
+    writer: RecordingWriter,
+    rx: crossbeam_channel::Receiver<Batch>,
+    failed: Arc<AtomicBool>,
+) -> Result<std::thread::JoinHandle<Result<Totals, String>>, String> {
+    std::thread::Builder::new()
+        .name("recorder-writer".into())
+        .spawn(move || {
+            let r = write_loop(writer, &rx);
+            if r.is_err() {
+                failed.store(true, Ordering::Relaxed);
+            }
+            r
+        })
+        .map_err(|e| format!("cannot start the writer thread: {e}"))
+}
+
+/// Everything the receive loop polls for a batch.
+struct Sources {
+    trace: Subscriber<ipc::Service, TraceSample, ()>,
+    encoder: Subscriber<ipc::Service, EncoderSample, ()>,
+    setpoint: Subscriber<ipc::Service, SetpointSample, ()>,
+    status: Subscriber<ipc::Service, StatusSample, ()>,
+    command: CommandWatch,
+    gains: GainsWatch,
+}
+
+impl Sources {
+    fn open(node: &Node<ipc::Service>, axis: &str) -> Result<Self, String> {
+        let e = |e: ipc_types::IpcError| e.to_string();
+        let ports = || AxisPorts::new(node, axis);
+        Ok(Self {
+            trace: ports().trace().subscriber().map_err(e)?,
+            encoder: ports()
+                .encoder()
+                .subscriber_with_buffer(RECORD_BUFFER)
+                .map_err(e)?,
+            setpoint: ports()
+                .setpoint()
+                .subscriber_with_buffer(RECORD_BUFFER)
+                .map_err(e)?,
+            status: ports().status().subscriber().map_err(e)?,
+            command: CommandWatch {
+                reader: ports().command().reader().map_err(e)?,
+                last: None,
+                last_try: Instant::now(),
+            },
+            gains: GainsWatch::default(),
+        })
+    }
+
+    /// One round: whatever arrived on every stream goes into `batch`.
+    fn poll(
+        &mut self,
+        node: &Node<ipc::Service>,
+        axis: &str,
+        batch: &mut Batch,
+    ) -> Result<(), String> {
+        drain(&self.trace, batch, Sample::Trace)?;
+        drain(&self.encoder, batch, Sample::Encoder)?;
+        drain(&self.setpoint, batch, Sample::Setpoint)?;
+        drain(&self.status, batch, |s| Sample::Status(Box::new(s)))?;
+        self.command.poll(node, axis, batch)?;
+        self.gains.poll(node, axis, batch);
+        Ok(())
+    }
+}
+
+/// The command blackboard: it holds only the newest command, so a command is recorded when
+/// the one there differs from the last one recorded.
+struct CommandWatch {
+    reader: Option<CommandReader>,
+    /// Cycle and timestamp of the last command recorded.
+    last: Option<(u64, u64)>,
+    last_try: Instant,
+}
+
+impl CommandWatch {
+    fn poll(
+        &mut self,
+        node: &Node<ipc::Service>,
+        axis: &str,
+        batch: &mut Batch,
+    ) -> Result<(), String> {
+        match &self.reader {
+            Some(reader) => {
+                let c = reader.read();
+                let key = (c.cycle, c.timestamp_ns);
+                if c.cycle != u64::MAX && self.last != Some(key) {
+                    self.last = Some(key);
+                    batch.push((Sample::Command(c), servo_rt::now_ns()));
+                }
+            }
+            // The daemon creates the command channel: look for it now and then.
+            None if self.last_try.elapsed() >= Duration::from_millis(100) => {
+                self.last_try = Instant::now();
+                self.reader = AxisPorts::new(node, axis)
+                    .command()
+                    .reader()
+                    .map_err(|e| e.to_string())?;
+            }
+            None => {}
+        }
+        Ok(())
     }
 }
 
@@ -235,7 +289,7 @@ impl GainsWatch {
                 Ok(Some(r)) => {
                     let reply = *r.payload();
                     self.answered = Some(reply.version);
-                    batch.push((Sample::Gains(Box::new(reply)), ipc_types::monotonic_ns()));
+                    batch.push((Sample::Gains(Box::new(reply)), servo_rt::now_ns()));
                     self.pending = None;
                 }
                 // A daemon that went away does not answer: ask again later.
@@ -259,7 +313,7 @@ impl GainsWatch {
             }
             self.last_try = Some(Instant::now());
             // No gains service (no daemon yet, or one without it): try again later.
-            self.client = services::gains_client(node, axis, PROTOCOL_VERSION).ok();
+            self.client = AxisPorts::new(node, axis).gains().client().ok();
         }
         if let Some(c) = &self.client {
             match c.send_copy(ipc_types::GainsRequest::get()) {
@@ -277,28 +331,36 @@ fn drain<T: std::fmt::Debug + Copy + ZeroCopySend>(
 ) -> Result<(), String> {
     loop {
         match sub.receive() {
-            Ok(Some(s)) => batch.push((wrap(*s.payload()), ipc_types::monotonic_ns())),
+            Ok(Some(s)) => batch.push((wrap(*s.payload()), servo_rt::now_ns())),
             Ok(None) => return Ok(()),
             Err(e) => return Err(format!("receive failed: {e:?}")),
         }
     }
 }
 
+/// Writes every batch until the receive loop hangs up, then closes the file. On a failed
+/// write the file is salvaged and the error says what became of it.
 fn write_loop(
     mut writer: RecordingWriter,
     rx: &crossbeam_channel::Receiver<Batch>,
 ) -> Result<Totals, String> {
     let mut daemon_seen = false;
-    for batch in rx {
-        writer.note_backlog(rx.len());
-        for (sample, recv_ns) in &batch {
-            if let (Sample::Status(s), false) = (sample, daemon_seen) {
-                daemon_seen = true;
-                writer.add_metadata(daemon_metadata(s))?;
+    let mut write_all = || -> Result<(), String> {
+        for batch in rx {
+            writer.note_backlog(rx.len());
+            for (sample, recv_ns) in &batch {
+                if let (Sample::Status(s), false) = (sample, daemon_seen) {
+                    daemon_seen = true;
+                    writer.add_metadata(daemon_metadata(s))?;
+                }
+                writer.push(sample, *recv_ns)?;
             }
-            writer.push(sample, *recv_ns)?;
+            writer.maybe_rotate()?;
         }
-        writer.maybe_rotate()?;
+        Ok(())
+    };
+    match write_all() {
+        Ok(()) => writer.finish(),
+        Err(e) => Err(writer.abandon(e)),
     }
-    writer.finish()
 }

@@ -16,11 +16,12 @@ use std::time::{Duration, Instant};
 use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
-use ipc_types::PROTOCOL_VERSION;
+use ipc_types::AxisPorts;
 use ipc_types::services::{self, CommandWriter};
+use mcap::records::MessageHeader;
 
 use crate::codec::{Sample, Stream};
-use crate::read::{End, Item, scan};
+use crate::read::{ChannelInfo, Damage, End, Item};
 
 /// Samples per millisecond in lockstep (1 M samples/s at most).
 pub const LOCKSTEP_BURST: u64 = 1024;
@@ -47,6 +48,9 @@ pub struct ReplayConfig {
     pub axis: Option<String>,
     /// Pacing.
     pub pace: Pace,
+    /// Replay a recording with damaged chunks, without them (else it is refused before
+    /// anything is published).
+    pub skip_damaged: bool,
 }
 
 /// What a replay published.
@@ -58,6 +62,8 @@ pub struct ReplayReport {
     pub published: BTreeMap<&'static str, u64>,
     /// The file was cut off; this is how far it went.
     pub truncated: Option<String>,
+    /// Damaged chunks skipped.
+    pub skipped: Vec<Damage>,
     /// Stopped by a signal.
     pub interrupted: bool,
 }
@@ -83,29 +89,38 @@ fn send<T: std::fmt::Debug + Copy + ZeroCopySend>(
 impl Ports {
     fn publish(&mut self, node: &Node<ipc::Service>, axis: &str, s: Sample) -> Result<(), String> {
         let e = |e: ipc_types::IpcError| e.to_string();
-        let p = PROTOCOL_VERSION;
         match s {
             Sample::Trace(v) => {
                 if self.trace.is_none() {
-                    self.trace = Some(services::trace_publisher(node, axis, p).map_err(e)?);
+                    self.trace = Some(AxisPorts::new(node, axis).trace().publisher().map_err(e)?);
                 }
                 self.trace.as_ref().map_or(Ok(()), |x| send(x, v))
             }
             Sample::Encoder(v) => {
                 if self.encoder.is_none() {
-                    self.encoder = Some(services::encoder_publisher(node, axis, p).map_err(e)?);
+                    self.encoder = Some(
+                        AxisPorts::new(node, axis)
+                            .encoder()
+                            .publisher()
+                            .map_err(e)?,
+                    );
                 }
                 self.encoder.as_ref().map_or(Ok(()), |x| send(x, v))
             }
             Sample::Setpoint(v) => {
                 if self.setpoint.is_none() {
-                    self.setpoint = Some(services::setpoint_publisher(node, axis, p).map_err(e)?);
+                    self.setpoint = Some(
+                        AxisPorts::new(node, axis)
+                            .setpoint()
+                            .publisher()
+                            .map_err(e)?,
+                    );
                 }
                 self.setpoint.as_ref().map_or(Ok(()), |x| send(x, v))
             }
             Sample::Status(v) => {
                 if self.status.is_none() {
-                    self.status = Some(services::status_publisher(node, axis, p).map_err(e)?);
+                    self.status = Some(AxisPorts::new(node, axis).status().publisher().map_err(e)?);
                 }
                 self.status.as_ref().map_or(Ok(()), |x| send(x, *v))
             }
@@ -113,7 +128,7 @@ impl Ports {
             Sample::Gains(_) => Ok(()),
             Sample::Command(v) => {
                 if self.command.is_none() {
-                    self.command = Some(services::command_writer(node, axis, p).map_err(e)?);
+                    self.command = Some(AxisPorts::new(node, axis).command().writer().map_err(e)?);
                 }
                 if let Some(c) = &self.command {
                     c.write(v);
@@ -128,7 +143,62 @@ impl Ports {
 pub fn replay(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayReport, String> {
     let shown = cfg.file.display().to_string();
     let buf = crate::read::load(&cfg.file)?;
-    let total = mcap::Summary::read(&buf)
+    let recording = crate::read::open(&buf).map_err(|e| format!("{shown}: {e}"))?;
+    // A replay cannot take back what it published: find any damage before publishing.
+    if !cfg.skip_damaged {
+        if let Err(d) = recording.scan(|_| true).intact() {
+            return Err(format!(
+                "{shown}: {d}; `--skip-damaged` replays the rest, `recorder recover` saves every intact chunk"
+            ));
+        }
+    }
+    let bar = progress_bar(&buf);
+    let mut replayer = Replayer {
+        axis: cfg.axis.as_deref(),
+        recorded_axis: None,
+        ports: Ports::default(),
+        node: None,
+        pacer: Pacer {
+            pace: cfg.pace,
+            clock: None,
+            newest: 0,
+            sent: 0,
+        },
+        report: ReplayReport::default(),
+    };
+    let mut failure: Option<String> = None;
+    let scanned = recording.scan(|item| {
+        if let Err(e) = replayer.item(item, &bar) {
+            failure = Some(e);
+            return false;
+        }
+        !stop.load(Ordering::Relaxed)
+    });
+    bar.finish_and_clear();
+    if let Some(f) = failure {
+        return Err(format!("{shown}: {f}"));
+    }
+    let mut report = replayer.report;
+    report.interrupted = stop.load(Ordering::Relaxed);
+    if let End::CutOff { at, reason } = scanned.end {
+        report.truncated = Some(format!("stopped at byte {at}: {reason}"));
+    }
+    report.skipped = scanned.damage;
+    match replayer.node {
+        Some((_, axis)) => report.axis = axis,
+        None => {
+            return Err(format!(
+                "{shown}: holds no servo stream to replay (no trace, encoder, command, setpoint or status messages)"
+            ));
+        }
+    }
+    std::thread::sleep(LINGER);
+    Ok(report)
+}
+
+/// A bar over the recording's messages, if its summary counts them, else a spinner.
+fn progress_bar(buf: &[u8]) -> indicatif::ProgressBar {
+    let total = mcap::Summary::read(buf)
         .ok()
         .flatten()
         .and_then(|s| s.stats.map(|st| st.message_count));
@@ -142,92 +212,83 @@ pub fn replay(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayReport, Str
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    bar
+}
 
-    let mut report = ReplayReport::default();
-    let mut recorded_axis: Option<String> = None;
-    let mut node: Option<(Node<ipc::Service>, String)> = None;
-    let mut ports = Ports::default();
-    let mut failure: Option<String> = None;
-    let mut clock: Option<(u64, Instant)> = None;
-    let mut newest_log = 0u64;
-    let mut sent = 0u64;
+/// A replay under way: what it has learnt from the recording so far and where it publishes.
+struct Replayer<'a> {
+    /// `--axis`: publish under this axis instead of the recorded one.
+    axis: Option<&'a str>,
+    /// The axis the recording names (in its metadata or its channels).
+    recorded_axis: Option<String>,
+    // Before `node`: fields drop in order, and the ports go before their node.
+    ports: Ports,
+    /// The node and the axis published on, from the first sample to publish.
+    node: Option<(Node<ipc::Service>, String)>,
+    pacer: Pacer,
+    report: ReplayReport,
+}
 
-    let scanned = scan(&buf, |item| {
-        let r = (|| -> Result<(), String> {
-            match item {
-                Item::Metadata(m) if m.name == "recorder" => {
-                    if let Some(a) = m.metadata.get("axis") {
-                        recorded_axis.get_or_insert_with(|| a.clone());
-                    }
-                }
-                Item::Channel(c) => {
-                    if let Some(a) = c.metadata.get("axis") {
-                        recorded_axis.get_or_insert_with(|| a.clone());
-                    }
-                }
-                Item::Message {
-                    channel,
-                    header,
-                    data,
-                } => {
-                    // Events are the recorder's own, gains replies were answers to it:
-                    // neither is a service to publish on.
-                    let Some(stream) = channel
-                        .stream
-                        .filter(|s| !matches!(s, Stream::Events | Stream::Gains))
-                    else {
-                        bar.inc(1);
-                        return Ok(());
-                    };
-                    let sample = Sample::read(stream, data).ok_or_else(|| {
-                        format!(
-                            "message {} on {} is not a valid {}",
-                            header.sequence,
-                            channel.topic,
-                            stream.schema_name()
-                        )
-                    })?;
-                    if node.is_none() {
-                        node = Some(open_node(cfg.axis.as_deref(), recorded_axis.as_deref())?);
-                    }
-                    let Some((n, axis)) = &node else {
-                        return Ok(());
-                    };
-                    pace(cfg.pace, &mut clock, &mut newest_log, header.log_time, sent);
-                    ports.publish(n, axis, sample)?;
-                    sent += 1;
-                    *report.published.entry(stream.name()).or_default() += 1;
-                    bar.inc(1);
-                }
-                _ => {}
-            }
-            Ok(())
-        })();
-        if let Err(e) = r {
-            failure = Some(e);
-            return false;
+impl Replayer<'_> {
+    fn item(&mut self, item: Item<'_>, bar: &indicatif::ProgressBar) -> Result<(), String> {
+        match item {
+            Item::Metadata(m) if m.name == "recorder" => self.note_axis(m.metadata.get("axis")),
+            Item::Channel(c) => self.note_axis(c.metadata.get("axis")),
+            Item::Message {
+                channel,
+                header,
+                data,
+            } => self.message(channel, &header, data, bar)?,
+            _ => {}
         }
-        !stop.load(Ordering::Relaxed)
-    })
-    .map_err(|e| format!("{shown}: {e}"))?;
-    bar.finish_and_clear();
-    if let Some(f) = failure {
-        return Err(format!("{shown}: {f}"));
+        Ok(())
     }
-    report.interrupted = stop.load(Ordering::Relaxed);
-    if let End::Truncated { offset, reason } = scanned.end {
-        report.truncated = Some(format!("stopped at byte {offset}: {reason}"));
-    }
-    match node {
-        Some((_, axis)) => report.axis = axis,
-        None => {
-            return Err(format!(
-                "{shown}: holds no servo stream to replay (no trace, encoder, command, setpoint or status messages)"
-            ));
+
+    /// The first axis the recording names is the recorded one.
+    fn note_axis(&mut self, axis: Option<&String>) {
+        if let Some(a) = axis {
+            self.recorded_axis.get_or_insert_with(|| a.clone());
         }
     }
-    std::thread::sleep(LINGER);
-    Ok(report)
+
+    /// Publishes a message of a servo stream when it is due; every message counts on `bar`.
+    fn message(
+        &mut self,
+        channel: &ChannelInfo,
+        header: &MessageHeader,
+        data: &[u8],
+        bar: &indicatif::ProgressBar,
+    ) -> Result<(), String> {
+        // Events are the recorder's own, gains replies were answers to it:
+        // neither is a service to publish on.
+        let Some(stream) = channel
+            .stream
+            .filter(|s| !matches!(s, Stream::Events | Stream::Gains))
+        else {
+            bar.inc(1);
+            return Ok(());
+        };
+        let sample = Sample::read(stream, data).ok_or_else(|| {
+            format!(
+                "message {} on {} is not a valid {}",
+                header.sequence,
+                channel.topic,
+                stream.schema_name()
+            )
+        })?;
+        if self.node.is_none() {
+            self.node = Some(open_node(self.axis, self.recorded_axis.as_deref())?);
+        }
+        let Some((n, axis)) = &self.node else {
+            return Ok(());
+        };
+        self.pacer.wait(header.log_time);
+        self.ports.publish(n, axis, sample)?;
+        self.pacer.sent += 1;
+        *self.report.published.entry(stream.name()).or_default() += 1;
+        bar.inc(1);
+        Ok(())
+    }
 }
 
 /// The node of the replay, after checking that no live daemon or plant serves the axis (a
@@ -252,28 +313,35 @@ fn open_node(
     Ok((node, axis))
 }
 
-fn pace(
+/// Holds each sample back until it is due.
+struct Pacer {
     pace: Pace,
-    clock: &mut Option<(u64, Instant)>,
-    newest: &mut u64,
-    log_time: u64,
+    /// The first log time paced, and when it went out.
+    clock: Option<(u64, Instant)>,
+    /// The newest log time so far.
+    newest: u64,
+    /// Samples published.
     sent: u64,
-) {
-    match pace {
-        Pace::Lockstep => {
-            if sent > 0 && sent % LOCKSTEP_BURST == 0 {
-                std::thread::sleep(Duration::from_millis(1));
+}
+
+impl Pacer {
+    fn wait(&mut self, log_time: u64) {
+        match self.pace {
+            Pace::Lockstep => {
+                if self.sent > 0 && self.sent % LOCKSTEP_BURST == 0 {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
             }
-        }
-        Pace::Speed(speed) => {
-            // Messages of different streams interleave slightly out of log-time order (they
-            // are stored in order of receipt): never wait for an earlier time.
-            *newest = (*newest).max(log_time);
-            let (t0, w0) = *clock.get_or_insert((*newest, Instant::now()));
-            let due = w0 + Duration::from_secs_f64((*newest - t0) as f64 * 1e-9 / speed);
-            let now = Instant::now();
-            if due > now {
-                std::thread::sleep(due - now);
+            Pace::Speed(speed) => {
+                // Messages of different streams interleave slightly out of log-time order (they
+                // are stored in order of receipt): never wait for an earlier time.
+                self.newest = self.newest.max(log_time);
+                let (t0, w0) = *self.clock.get_or_insert((self.newest, Instant::now()));
+                let due = w0 + Duration::from_secs_f64((self.newest - t0) as f64 * 1e-9 / speed);
+                let now = Instant::now();
+                if due > now {
+                    std::thread::sleep(due - now);
+                }
             }
         }
     }

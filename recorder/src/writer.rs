@@ -1,6 +1,10 @@
 //! The writing side of a recording, apart from IPC: samples in, MCAP out. It encodes each
 //! sample as JSON, tracks cycle numbers for gaps, writes the events it derives, rotates
 //! files by size or duration, and closes every file with its summary.
+//!
+//! When writing fails (a full disk), the error says the operating system's reason and the
+//! file is not left half-written: a file that holds no message is removed, one that does is
+//! cut back to its last complete chunk and closed as a valid MCAP file (see [`Salvage`]).
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -129,20 +133,19 @@ impl Tracker {
                 if let Some(st) = self.state.filter(|&st| st != t.state) {
                     events.push(Event::StateChange {
                         cycle: t.cycle,
-                        from: ServoState::from_u32(st).name().into(),
-                        to: ServoState::from_u32(t.state).name().into(),
+                        from: ServoState::name_of(st).into(),
+                        to: ServoState::name_of(t.state).into(),
                     });
                 }
                 self.state = Some(t.state);
             }
             Sample::Status(st) => {
                 let fault = (st.last_fault, st.fault_cycle);
-                let cause = FaultCause::from_u32(st.last_fault);
                 // The status keeps the last fault after a reset: report each one once.
-                if cause != FaultCause::None && self.fault != Some(fault) {
+                if st.last_fault != FaultCause::None as u32 && self.fault != Some(fault) {
                     events.push(Event::Fault {
                         cycle: st.fault_cycle,
-                        cause: cause.name().into(),
+                        cause: FaultCause::name_of(st.last_fault).into(),
                         detail: ipc_types::get_str(&st.fault_detail).into(),
                     });
                 }
@@ -155,15 +158,24 @@ impl Tracker {
 
 /// A `File` that counts what has been written to it. Writes go straight to the kernel (no
 /// user-space buffer), so every chunk the MCAP writer has finished survives a kill -9.
+/// After a failed write it refuses every later one: the MCAP writer tries to finish the file
+/// when dropped, and records appended after a partial one would make the file unreadable
+/// past it.
 struct CountingFile {
     file: File,
     // Shared with the part: the MCAP writer owns the file and lends no reference to it.
     bytes: Arc<AtomicU64>,
+    failed: bool,
 }
 
 impl Write for CountingFile {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.file.write(buf)?;
+        if self.failed {
+            return Err(std::io::Error::other(
+                "an earlier write to this file failed",
+            ));
+        }
+        let n = self.file.write(buf).inspect_err(|_| self.failed = true)?;
         self.bytes.fetch_add(n as u64, Ordering::Relaxed);
         Ok(n)
     }
@@ -220,7 +232,112 @@ pub struct RecordingWriter {
 }
 
 fn mcap_err(path: &Path, e: mcap::McapError) -> String {
-    format!("cannot write {}: {e}", path.display())
+    write_error(path, &e)
+}
+
+/// "cannot write PATH: REASON", with the operating system's reason for an I/O error (the
+/// `mcap` crate's own text for it, "I/O error from writing, or reading a compression
+/// stream", hides it).
+pub fn write_error(path: &Path, e: &mcap::McapError) -> String {
+    match e {
+        mcap::McapError::Io(io) => format!("cannot write {}: {io}", path.display()),
+        e => format!("cannot write {}: {e}", path.display()),
+    }
+}
+
+/// What became of a file whose writing failed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Salvage {
+    /// It held no message (only the recorder's own header and metadata): removed.
+    Removed,
+    /// Cut back to its last complete record and closed (data end, footer, magic): a valid
+    /// MCAP file without a summary, holding this many messages.
+    Closed {
+        /// Messages in it.
+        messages: u64,
+    },
+    /// It holds messages but could not be closed; it reads up to its last complete record.
+    Open {
+        /// Messages in it.
+        messages: u64,
+        /// Why it could not be closed.
+        reason: String,
+    },
+    /// Not a regular file (a device such as /dev/full): left alone.
+    NotAFile,
+}
+
+impl Salvage {
+    /// Makes the best of `path` after a failed write: see [`Salvage`].
+    pub fn of(path: &Path) -> Salvage {
+        if !std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_file()) {
+            return Salvage::NotAFile;
+        }
+        let buf = std::fs::read(path).unwrap_or_default();
+        let mut messages = 0u64;
+        let end = crate::read::scan(&buf, |item| {
+            messages += matches!(item, crate::read::Item::Message { .. }) as u64;
+            true
+        })
+        .map(|r| r.end);
+        if messages == 0 {
+            return match std::fs::remove_file(path) {
+                Ok(()) => Salvage::Removed,
+                Err(e) => Salvage::Open {
+                    messages,
+                    reason: format!("cannot remove it: {e}"),
+                },
+            };
+        }
+        let cut = match end {
+            Ok(crate::read::End::CutOff { at, .. }) => at,
+            // Closed after all: the failure was not a write.
+            _ => return Salvage::Closed { messages },
+        };
+        match close_at(path, cut) {
+            Ok(()) => Salvage::Closed { messages },
+            Err(e) => Salvage::Open {
+                messages,
+                reason: e.to_string(),
+            },
+        }
+    }
+
+    /// The sentence for the person, about `path`.
+    pub fn describe(&self, path: &Path) -> String {
+        let p = path.display();
+        match self {
+            Salvage::Removed => format!("nothing had been recorded, so {p} is removed"),
+            Salvage::Closed { messages } => format!(
+                "{p} is incomplete: it holds the {messages} messages written before the failure, closed as a valid MCAP file without an index (`recorder recover` writes a copy with one)"
+            ),
+            Salvage::Open { messages, reason } => format!(
+                "{p} is incomplete and could not be closed ({reason}): it reads up to its last complete chunk, and `recorder recover` saves its {messages} messages"
+            ),
+            Salvage::NotAFile => format!("{p} is not a regular file and is left as it is"),
+        }
+    }
+}
+
+/// Truncates `path` to `at` (the end of its last complete record) and appends a data end,
+/// a footer without summary, and the closing magic. Truncating first frees the space of the
+/// cut-off record, so on a full disk the 50 bytes of the closure fit.
+fn close_at(path: &Path, at: u64) -> std::io::Result<()> {
+    let mut f = std::fs::OpenOptions::new().write(true).open(path)?;
+    f.set_len(at)?;
+    f.seek(SeekFrom::End(0))?;
+    let mut tail = Vec::with_capacity(64);
+    // Data end: opcode, length 4, data section CRC 0 ("not computed").
+    tail.push(mcap::records::op::DATA_END);
+    tail.extend(4u64.to_le_bytes());
+    tail.extend(0u32.to_le_bytes());
+    // Footer: opcode, length 20, no summary, no summary offsets, CRC 0.
+    tail.push(mcap::records::op::FOOTER);
+    tail.extend(20u64.to_le_bytes());
+    tail.extend([0u8; 20]);
+    tail.extend(crate::read::MAGIC);
+    f.write_all(&tail)?;
+    f.sync_all()
 }
 
 impl RecordingWriter {
@@ -272,11 +389,21 @@ impl RecordingWriter {
         let path = self.part_path();
         let file =
             File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        self.start_part(file, &path).map_err(|e| {
+            // The new file holds nothing: removed, or left alone if it is a device.
+            format!("{e}; {}", Salvage::of(&path).describe(&path))
+        })
+    }
+
+    /// Writes the header, schemas, channels and metadata of a new part.
+    fn start_part(&mut self, file: File, path: &Path) -> Result<(), String> {
+        let path = path.to_path_buf();
         let bytes = Arc::new(AtomicU64::new(0));
         let mut writer = write_options()
             .create(CountingFile {
                 file,
                 bytes: Arc::clone(&bytes),
+                failed: false,
             })
             .map_err(|e| mcap_err(&path, e))?;
         let mut channels = BTreeMap::new();
@@ -379,8 +506,10 @@ impl RecordingWriter {
         Ok(())
     }
 
+    /// Writes the summary and footer of the current part. The part stays current until
+    /// that succeeded, so a failure leaves it for [`Self::abandon`].
     fn close_part(&mut self) -> Result<(), String> {
-        let Some(mut p) = self.part.take() else {
+        let Some(p) = self.part.as_mut() else {
             return Ok(());
         };
         let mut summary = BTreeMap::new();
@@ -403,6 +532,7 @@ impl RecordingWriter {
             })
             .map_err(|e| mcap_err(&p.path, e))?;
         p.writer.finish().map_err(|e| mcap_err(&p.path, e))?;
+        self.part = None;
         Ok(())
     }
 
@@ -413,8 +543,41 @@ impl RecordingWriter {
 
     /// Closes the current file (summary, footer) and returns the totals.
     pub fn finish(mut self) -> Result<Totals, String> {
-        self.close_part()?;
-        Ok(std::mem::take(&mut self.totals))
+        match self.close_part() {
+            Ok(()) => Ok(std::mem::take(&mut self.totals)),
+            Err(e) => Err(self.abandon(e)),
+        }
+    }
+
+    /// After `error` (from [`Self::push`], [`Self::maybe_rotate`] or closing): makes the
+    /// best of the current file ([`Salvage`]) and returns the error with what became of it.
+    pub fn abandon(mut self, error: String) -> String {
+        match self.salvage() {
+            Some((path, s)) => format!("{error}; {}", s.describe(&path)),
+            None => error,
+        }
+    }
+
+    /// Drops the current part's MCAP writer (its own attempt to finish writes nothing after
+    /// a failure) and salvages the file.
+    fn salvage(&mut self) -> Option<(PathBuf, Salvage)> {
+        let p = self.part.take()?;
+        let path = p.path.clone();
+        drop(p);
+        let s = Salvage::of(&path);
+        Some((path, s))
+    }
+}
+
+impl Drop for RecordingWriter {
+    /// A recording dropped unfinished (its set-up failed after the file was created, or the
+    /// writer was never finished) leaves no empty file behind, and no half-written one.
+    fn drop(&mut self) {
+        if let Some((path, s)) = self.salvage() {
+            if s != Salvage::Removed {
+                tracing::warn!("the recording was not finished: {}", s.describe(&path));
+            }
+        }
     }
 }
 
@@ -436,4 +599,103 @@ fn write_message(
     p.writer
         .write_to_known_channel(&header, data)
         .map_err(|e| mcap_err(&p.path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A scratch directory of this test process.
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir()
+            .join("recorder-unit")
+            .join(format!("{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn trace(cycle: u64) -> Sample {
+        Sample::Trace(ipc_types::TraceSample {
+            cycle,
+            timestamp_ns: cycle * 200_000,
+            r_m: 0.1,
+            v_mps: 0.0,
+            a_mps2: 0.0,
+            y_m: 1e-9 * cycle as f64,
+            e_m: 0.0,
+            sliding: 0.0,
+            u_ff_n: 0.0,
+            u_fb_n: 0.0,
+            u_sw_n: 0.0,
+            u_n: -20.0,
+            gains_version: 0,
+            profile_start_cycle: 0,
+            state: 1,
+            flags: 0,
+            wake_ns: 0,
+            command_delay_ns: 0,
+        })
+    }
+
+    fn messages_in(path: &Path) -> (u64, crate::read::End) {
+        let buf = std::fs::read(path).unwrap();
+        let mut n = 0;
+        let r = crate::read::scan(&buf, |i| {
+            n += matches!(i, crate::read::Item::Message { .. }) as u64;
+            true
+        })
+        .unwrap();
+        (n, r.end)
+    }
+
+    #[test]
+    fn a_full_device_is_named_with_the_os_reason_and_left_alone() {
+        let full = Path::new("/dev/full");
+        let Err(e) = RecordingWriter::create(full, "a", Rotation::default(), Vec::new()) else {
+            panic!("writing to /dev/full succeeded");
+        };
+        assert!(
+            e.starts_with("cannot write /dev/full: No space left on device (os error 28)"),
+            "{e}"
+        );
+        assert!(
+            e.ends_with("/dev/full is not a regular file and is left as it is"),
+            "{e}"
+        );
+        assert!(std::fs::metadata(full).is_ok_and(|m| !m.is_file()));
+    }
+
+    #[test]
+    fn an_unfinished_recording_without_messages_leaves_no_file() {
+        let out = scratch("empty").join("run.mcap");
+        let w = RecordingWriter::create(&out, "a", Rotation::default(), Vec::new()).unwrap();
+        assert!(out.exists());
+        drop(w);
+        assert!(!out.exists());
+    }
+
+    #[test]
+    fn a_file_cut_off_by_a_failed_write_is_closed_valid_at_its_last_complete_chunk() {
+        let out = scratch("cut").join("run.mcap");
+        let mut w = RecordingWriter::create(&out, "a", Rotation::default(), Vec::new()).unwrap();
+        for c in 0..20_000 {
+            w.push(&trace(c), c).unwrap();
+        }
+        w.finish().unwrap();
+        let (all, _) = messages_in(&out);
+        // What a failed write leaves: the data section up to the middle of a chunk.
+        let buf = std::fs::read(&out).unwrap();
+        let report = crate::read::scan(&buf, |_| true).unwrap();
+        assert!(report.chunks >= 3, "{} chunks", report.chunks);
+        let cut = buf.len() * 2 / 3;
+        std::fs::write(&out, &buf[..cut]).unwrap();
+        let (before, end) = messages_in(&out);
+        assert!(matches!(end, crate::read::End::CutOff { .. }), "{end:?}");
+        assert!(before > 0 && before < all, "{before} of {all}");
+
+        assert_eq!(Salvage::of(&out), Salvage::Closed { messages: before });
+        let (after, end) = messages_in(&out);
+        assert_eq!(after, before);
+        assert_eq!(end, crate::read::End::Complete { summary: false });
+    }
 }

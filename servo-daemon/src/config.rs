@@ -6,8 +6,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use control::any_law::{AnyLaw, LawSpec};
+use control::ismc::IsmcGains;
 use control::models::StageModelFile;
 use control::profile::MoveLimits;
+use control::show::short;
+use ipc_types::{LawKind, LawMode};
 use serde::Deserialize;
 
 /// The file as written.
@@ -69,12 +72,22 @@ pub struct RealtimeSection {
     /// mlockall and pre-fault the stack.
     #[serde(default = "yes")]
     pub lock_memory: bool,
-    /// Lockstep: busy-poll for the next sample this long before sleeping between polls, µs.
+    /// What paces the loop in realtime: `plant` (wake on each sample: the plant side owns
+    /// the clock, as an emulator, a bus cycle or a sync signal does) or `timer` (the loop's
+    /// own absolute-time timer, for I/O that the loop polls). `servo-daemon --clock`
+    /// overrides it.
+    #[serde(default)]
+    pub clock: ClockSetting,
+    /// Following the plant: start polling for a sample this long before it is due, µs
+    /// (default: a quarter period, at most 50 µs).
+    pub wake_early_us: Option<u64>,
+    /// Waiting for a sample (following the plant: after the early wake-up; lockstep): busy-poll
+    /// this long before sleeping between polls, µs.
     #[serde(default = "default_spin")]
-    pub lockstep_spin_us: u64,
-    /// Lockstep: sleep between polls after the spin, µs.
+    pub poll_spin_us: u64,
+    /// Then sleep this long between polls, µs.
     #[serde(default = "default_sleep")]
-    pub lockstep_sleep_us: u64,
+    pub poll_sleep_us: u64,
 }
 
 impl Default for RealtimeSection {
@@ -83,10 +96,23 @@ impl Default for RealtimeSection {
             cpu: None,
             priority: None,
             lock_memory: true,
-            lockstep_spin_us: default_spin(),
-            lockstep_sleep_us: default_sleep(),
+            clock: ClockSetting::default(),
+            wake_early_us: None,
+            poll_spin_us: default_spin(),
+            poll_sleep_us: default_sleep(),
         }
     }
+}
+
+/// The realtime clock of the config.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClockSetting {
+    /// Follow the plant's samples.
+    #[default]
+    Plant,
+    /// The loop's own timer.
+    Timer,
 }
 
 fn yes() -> bool {
@@ -143,6 +169,123 @@ pub struct GainEnvelope {
     pub eps_min: f64,
     /// Largest ε, m/s.
     pub eps_max: f64,
+    /// κ/ε may go up to this multiple of the boundary-layer stability limit of the model
+    /// (ISMC; `control::ismc::stability`). Past the limit the loop inside the boundary layer
+    /// is unstable and chatters; a little past it the chatter is small (the tuner's optimum
+    /// on the seed-000 stage lies at ≈ 1.6× the limit), far past it the command rings at
+    /// hundreds of N. Default 8 (see [`default_limit_margin`]).
+    #[serde(default = "default_limit_margin")]
+    pub kappa_over_eps_margin: f64,
+    /// The limit of the model, N·s/m, computed at load (not a key of the file).
+    #[serde(skip)]
+    pub kappa_over_eps_limit: Option<f64>,
+}
+
+/// Fig. 5's tuning region (κ ≤ 150 N, ε ≥ 0.001 m/s) reaches 6.5× the seed-000 limit, and the
+/// tuner does not know the daemon's bound: the default leaves that region open and refuses
+/// what is far past it (the 216× of κ = 500, ε = 1e-4).
+fn default_limit_margin() -> f64 {
+    8.0
+}
+
+/// Whether a set of gains may go past the κ/ε stability bound.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StabilityBound {
+    /// Refuse gains past it.
+    Enforce,
+    /// Take them: the operator asked for it (`gains set --past-stability-limit`).
+    Override,
+}
+
+/// Gains outside the envelope, or not gains at all: one line for the person who asked.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{why}")]
+pub struct GainsRefused {
+    /// The gain at fault (`kappa` or `eps`).
+    pub key: &'static str,
+    /// Why.
+    pub why: String,
+}
+
+impl Config {
+    /// Following the plant: how long before a sample is due the loop starts polling, ns.
+    pub fn wake_early_ns(&self) -> u64 {
+        let period_ns = (self.period_s * 1e9).round() as u64;
+        self.file
+            .realtime
+            .wake_early_us
+            .map_or((period_ns / 4).min(50_000), |us| us * 1000)
+    }
+}
+
+impl GainEnvelope {
+    /// The one check of ISMC gains, at load and for every live update: the law's own rule
+    /// (finite, κ ≥ 0, ε > 0), then the envelope.
+    pub fn check(
+        &self,
+        kappa: f64,
+        eps: f64,
+        bound: StabilityBound,
+    ) -> Result<IsmcGains, GainsRefused> {
+        let refuse = |key, why| Err(GainsRefused { key, why });
+        // The law's rule first: "NaN is outside the envelope" would hide what is wrong.
+        let gains = IsmcGains::new(kappa, eps).map_err(|e| GainsRefused {
+            key: if kappa.is_finite() && kappa >= 0.0 {
+                "eps"
+            } else {
+                "kappa"
+            },
+            why: e.to_string(),
+        })?;
+        if !(self.kappa_min..=self.kappa_max).contains(&kappa) {
+            return refuse(
+                "kappa",
+                format!(
+                    "kappa {} is outside the gain envelope [{}, {}]",
+                    short(kappa),
+                    short(self.kappa_min),
+                    short(self.kappa_max)
+                ),
+            );
+        }
+        if !(self.eps_min..=self.eps_max).contains(&eps) {
+            return refuse(
+                "eps",
+                format!(
+                    "eps {} is outside the gain envelope [{}, {}]",
+                    short(eps),
+                    short(self.eps_min),
+                    short(self.eps_max)
+                ),
+            );
+        }
+        if let Some(max) = self.kappa_over_eps_max() {
+            if bound == StabilityBound::Enforce && kappa / eps > max {
+                return refuse(
+                    "kappa",
+                    format!(
+                        "kappa/eps {} N·s/m is past the stability bound {} ({} × the model's limit); the loop would chatter (--past-stability-limit to set it anyway)",
+                        short((kappa / eps).round()),
+                        short(max.round()),
+                        short(self.kappa_over_eps_margin)
+                    ),
+                );
+            }
+        }
+        Ok(gains)
+    }
+
+    /// The largest κ/ε taken without an override, N·s/m (none without a model).
+    pub fn kappa_over_eps_max(&self) -> Option<f64> {
+        self.kappa_over_eps_limit
+            .map(|l| l * self.kappa_over_eps_margin)
+    }
+
+    /// Whether `gains` are past the bound (taken with an override).
+    pub fn past_bound(&self, gains: &IsmcGains) -> bool {
+        self.kappa_over_eps_max()
+            .is_some_and(|max| gains.kappa() / gains.eps() > max)
+    }
 }
 
 impl Default for GainEnvelope {
@@ -152,6 +295,8 @@ impl Default for GainEnvelope {
             kappa_max: 1e4,
             eps_min: 1e-9,
             eps_max: 1e3,
+            kappa_over_eps_margin: default_limit_margin(),
+            kappa_over_eps_limit: None,
         }
     }
 }
@@ -226,8 +371,12 @@ pub struct Config {
     pub file: FileConfig,
     /// The law, built.
     pub law: AnyLaw,
-    /// Its name for the status.
-    pub law_name: String,
+    /// The stage model the ISMC controller is built on (`None` for the seed-002 laws).
+    pub model: Option<StageModelFile>,
+    /// Which law, for the status.
+    pub law_kind: LawKind,
+    /// Its ISMC mode, for the status.
+    pub law_mode: LawMode,
     /// Loop period, s (the model's sample time).
     pub period_s: f64,
     /// The named profiles as move limits.
@@ -248,13 +397,32 @@ fn positive(x: f64) -> bool {
     x.is_finite() && x > 0.0
 }
 
-/// Reads and checks a config file.
+/// Reads and checks a config file, for this machine.
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
     let shown = path.display().to_string();
     let text = std::fs::read_to_string(path)
         .map_err(|e| ConfigError(format!("{shown}: cannot read: {e}")))?;
-    let file: FileConfig = toml::from_str(&text).map_err(|e| {
-        ConfigError(law_error(&shown, &text).unwrap_or_else(|| toml_error(&shown, &text, &e)))
+    let cfg = parse(&text, &shown, path.parent().unwrap_or(Path::new(".")))?;
+    if let Some(cpu) = cfg.file.realtime.cpu {
+        let n = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1);
+        if cpu >= n {
+            return Err(ConfigError(format!(
+                "{shown}: realtime.cpu: this machine has cores 0-{}, got {cpu}",
+                n - 1
+            )));
+        }
+    }
+    Ok(cfg)
+}
+
+/// Checks the text of a config (`shown` names it in errors, `dir` resolves a relative
+/// model file): everything but what depends on the machine it runs on, so a tool can read
+/// the config a recording carries.
+pub fn parse(text: &str, shown: &str, dir: &Path) -> Result<Config, ConfigError> {
+    let mut file: FileConfig = toml::from_str(&text).map_err(|e| {
+        ConfigError(law_error(shown, text).unwrap_or_else(|| toml_error(shown, text, &e)))
     })?;
     let bad = |key: &str, why: String| ConfigError(format!("{shown}: {key}: {why}"));
     ipc_types::validate_axis(&file.axis).map_err(|e| bad("axis", e))?;
@@ -264,65 +432,7 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
             format!("must be between 100 and 20000 Hz, got {}", file.rate_hz),
         ));
     }
-    let model = match &file.model.file {
-        Some(p) => {
-            let p = path.parent().unwrap_or(Path::new(".")).join(p);
-            let text = std::fs::read_to_string(&p)
-                .map_err(|e| bad("model.file", format!("cannot read {}: {e}", p.display())))?;
-            StageModelFile::from_json(&text).map_err(|e| bad("model.file", e.to_string()))?
-        }
-        None => control::models::seed000(),
-    };
-    let (law, law_name, period_s) = match &file.law {
-        LawSpec::Ismc(spec) => {
-            let model_rate = 1.0 / model.period_s();
-            if ((file.rate_hz - model_rate) / model_rate).abs() > 1e-9 {
-                return Err(bad(
-                    "rate_hz",
-                    format!(
-                        "the ISMC controller is discretised at {model_rate} Hz by the model file; rate_hz must match, got {}",
-                        file.rate_hz
-                    ),
-                ));
-            }
-            let env = &file.gain_envelope;
-            if !(spec.kappa >= env.kappa_min && spec.kappa <= env.kappa_max) {
-                return Err(bad(
-                    "law.kappa",
-                    format!(
-                        "{} is outside the gain envelope [{}, {}]",
-                        spec.kappa, env.kappa_min, env.kappa_max
-                    ),
-                ));
-            }
-            if !(spec.eps >= env.eps_min && spec.eps <= env.eps_max) {
-                return Err(bad(
-                    "law.eps",
-                    format!(
-                        "{} is outside the gain envelope [{}, {}]",
-                        spec.eps, env.eps_min, env.eps_max
-                    ),
-                ));
-            }
-            let law = file
-                .law
-                .build(model.period_s(), Some(&model))
-                .map_err(|e| bad("law", e.to_string()))?;
-            let mode = match spec.mode {
-                control::ismc::IsmcMode::Pd => "pd",
-                control::ismc::IsmcMode::Pid => "pid",
-                control::ismc::IsmcMode::Smc => "smc",
-            };
-            (law, format!("ismc-{mode}"), model.period_s())
-        }
-        other => {
-            let period_s = 1.0 / file.rate_hz;
-            let law = other
-                .build(period_s, None)
-                .map_err(|e| bad("law", e.to_string()))?;
-            (law, other.name().to_lowercase(), period_s)
-        }
-    };
+    // The envelope first: the configured gains are checked against it.
     let env = &file.gain_envelope;
     if !(env.kappa_min >= 0.0
         && env.kappa_min <= env.kappa_max
@@ -336,6 +446,64 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
             "needs 0 <= kappa_min <= kappa_max and 0 < eps_min <= eps_max, all finite".into(),
         ));
     }
+    if !positive(env.kappa_over_eps_margin) {
+        return Err(bad(
+            "gain_envelope.kappa_over_eps_margin",
+            format!("must be finite and > 0, got {}", env.kappa_over_eps_margin),
+        ));
+    }
+    let model = match &file.model.file {
+        Some(p) => {
+            let p = dir.join(p);
+            let text = std::fs::read_to_string(&p)
+                .map_err(|e| bad("model.file", format!("cannot read {}: {e}", p.display())))?;
+            StageModelFile::from_json(&text).map_err(|e| bad("model.file", e.to_string()))?
+        }
+        None => control::models::seed000(),
+    };
+    let (law, law_kind, law_mode, period_s, model) = match &file.law {
+        LawSpec::Ismc(spec) => {
+            let model_rate = 1.0 / model.period_s();
+            if ((file.rate_hz - model_rate) / model_rate).abs() > 1e-9 {
+                return Err(bad(
+                    "rate_hz",
+                    format!(
+                        "the ISMC controller is discretised at {model_rate} Hz by the model file; rate_hz must match, got {}",
+                        file.rate_hz
+                    ),
+                ));
+            }
+            file.gain_envelope.kappa_over_eps_limit =
+                control::ismc::stability::kappa_over_eps_limit(&model, spec.derivative, 0.0)
+                    .map_err(|e| bad("model.file", format!("the κ/ε stability limit: {e}")))?;
+            file.gain_envelope
+                .check(spec.kappa, spec.eps, StabilityBound::Enforce)
+                .map_err(|e| bad(&format!("law.{}", e.key), e.why))?;
+            let law = file
+                .law
+                .build(model.period_s(), Some(&model))
+                .map_err(|e| bad("law", e.to_string()))?;
+            let mode = match spec.mode {
+                control::ismc::IsmcMode::Pd => LawMode::Pd,
+                control::ismc::IsmcMode::Pid => LawMode::Pid,
+                control::ismc::IsmcMode::Smc => LawMode::Smc,
+            };
+            (
+                law,
+                LawKind::Ismc,
+                mode,
+                model.period_s(),
+                Some(model.clone()),
+            )
+        }
+        other => {
+            let period_s = 1.0 / file.rate_hz;
+            let law = other
+                .build(period_s, None)
+                .map_err(|e| bad("law", e.to_string()))?;
+            (law, law_kind(other), LawMode::None, period_s, None)
+        }
+    };
     let rt = &file.realtime;
     if let Some(p) = rt.priority {
         if !(1..=99).contains(&p) {
@@ -345,24 +513,32 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
             ));
         }
     }
-    if let Some(cpu) = rt.cpu {
-        let n = std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1);
-        if cpu >= n {
-            return Err(bad(
-                "realtime.cpu",
-                format!("this machine has cores 0-{}, got {cpu}", n - 1),
-            ));
-        }
-    }
-    if rt.lockstep_sleep_us == 0 || rt.lockstep_sleep_us > 10_000 {
+    if rt.poll_sleep_us == 0 || rt.poll_sleep_us > 10_000 {
         return Err(bad(
-            "realtime.lockstep_sleep_us",
-            format!("must be 1..=10000, got {}", rt.lockstep_sleep_us),
+            "realtime.poll_sleep_us",
+            format!("must be 1..=10000, got {}", rt.poll_sleep_us),
+        ));
+    }
+    if let Some(early) = rt
+        .wake_early_us
+        .filter(|&us| us as f64 >= (period_s * 1e6).round())
+    {
+        return Err(bad(
+            "realtime.wake_early_us",
+            format!(
+                "must be shorter than the period ({} µs), got {}",
+                period_s * 1e6,
+                early
+            ),
         ));
     }
     let w = &file.watchdog;
+    if w.max_bad_cycles == 0 {
+        return Err(bad(
+            "watchdog.max_bad_cycles",
+            "must be at least 1: 0 would fault on the first late sample (every host stall)".into(),
+        ));
+    }
     if w.max_sample_age_us == 0 {
         return Err(bad("watchdog.max_sample_age_us", "must be > 0".into()));
     }
@@ -417,14 +593,29 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
     Ok(Config {
         file,
         law,
-        law_name,
+        law_kind,
+        law_mode,
         period_s,
+        model,
         profiles,
     })
 }
+/// The status's name of a law of the config.
+fn law_kind(spec: &LawSpec) -> LawKind {
+    match spec {
+        LawSpec::Ismc(_) => LawKind::Ismc,
+        LawSpec::Cgsta(_) => LawKind::Cgsta,
+        LawSpec::Lvgsta(_) => LawKind::Lvgsta,
+        LawSpec::Fcgsta(_) => LawKind::Fcgsta,
+        LawSpec::Pfvsta(_) => LawKind::Pfvsta,
+        LawSpec::Ifvsta(_) => LawKind::Ifvsta,
+        LawSpec::Vgpid(_) => LawKind::Vgpid,
+    }
+}
+
 /// One line from a TOML error: file, line, the line's text and the reason.
 fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> String {
-    ipc_types::located_error(file, text, e.span().map(|s| s.start), e.message())
+    servo_rt::config_error::located_error(file, text, e.span().map(|s| s.start), e.message())
 }
 
 /// The law table is an internally tagged enum, and serde loses the key of an error inside
@@ -460,4 +651,156 @@ fn law_error(file: &str, text: &str) -> Option<String> {
         ),
         None => format!("{file}: law: {}", err.message().replace('\n', " ").trim()),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped() -> String {
+        std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../deploy/config/wafer-ismc.servo.toml"
+        ))
+        .expect("the shipped config")
+    }
+
+    fn parse_text(text: &str) -> Result<Config, ConfigError> {
+        parse(
+            text,
+            "test.toml",
+            Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/config")),
+        )
+    }
+
+    #[test]
+    fn the_shipped_wafer_config_parses_to_ismc_smc_at_5_khz() {
+        let cfg = parse_text(&shipped()).expect("parses");
+        assert_eq!((cfg.law_kind, cfg.law_mode), (LawKind::Ismc, LawMode::Smc));
+        assert!((1.0 / cfg.period_s - 5000.0).abs() < 1e-9);
+        assert!(cfg.model.is_some());
+    }
+
+    #[test]
+    fn an_inverted_envelope_is_refused_before_the_gains_are_checked_against_it() {
+        let text = shipped()
+            .replace("kappa_min = 0.0", "kappa_min = 2.0")
+            .replace("kappa_max = 500.0", "kappa_max = 1.0");
+        let e = parse_text(&text).unwrap_err().to_string();
+        assert!(e.starts_with("test.toml: gain_envelope: "), "{e}");
+    }
+
+    #[test]
+    fn configured_gains_outside_the_envelope_name_the_gain() {
+        let text = shipped().replacen("kappa = ", "kappa = 1e6 #", 1);
+        let e = parse_text(&text).unwrap_err().to_string();
+        assert!(
+            e.starts_with("test.toml: law.kappa: kappa 1e6 is outside the gain envelope"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_envelope_check_builds_gains_only_inside_it() {
+        let env = GainEnvelope::default();
+        assert_eq!(
+            env.check(40.0, 0.02, StabilityBound::Enforce)
+                .map(|g| (g.kappa(), g.eps())),
+            Ok((40.0, 0.02))
+        );
+        assert_eq!(
+            env.check(f64::NAN, 0.02, StabilityBound::Enforce)
+                .unwrap_err()
+                .key,
+            "kappa"
+        );
+        assert_eq!(
+            env.check(40.0, 0.0, StabilityBound::Enforce)
+                .unwrap_err()
+                .key,
+            "eps"
+        );
+        assert_eq!(
+            env.check(2e4, 0.02, StabilityBound::Enforce)
+                .unwrap_err()
+                .key,
+            "kappa"
+        );
+    }
+
+    #[test]
+    fn gains_far_past_the_stability_limit_are_refused_unless_overridden() {
+        let cfg = parse_text(&shipped()).unwrap();
+        let env = cfg.file.gain_envelope;
+        let limit = env.kappa_over_eps_limit.expect("the model's limit");
+        assert!((limit - 23_146.12).abs() < 1.0, "BDF2 limit {limit}");
+        let e = env.check(500.0, 1e-4, StabilityBound::Enforce).unwrap_err();
+        assert!(
+            e.why
+                .contains("kappa/eps 5e6 N·s/m is past the stability bound 185169 (8 ×"),
+            "{}",
+            e.why
+        );
+        let g = env.check(500.0, 1e-4, StabilityBound::Override).unwrap();
+        assert!(env.past_bound(&g));
+        let fine = env.check(100.0, 0.005, StabilityBound::Enforce).unwrap();
+        assert!(!env.past_bound(&fine));
+    }
+
+    #[test]
+    fn a_refusal_of_a_huge_gain_is_short_enough_to_reach_the_operator_whole() {
+        let e = GainEnvelope::default()
+            .check(1e300, 0.02, StabilityBound::Enforce)
+            .unwrap_err();
+        assert_eq!(e.why, "kappa 1e300 is outside the gain envelope [0, 10000]");
+    }
+
+    #[test]
+    fn a_gain_that_is_not_a_number_is_refused_as_such_not_as_outside_the_envelope() {
+        let e = GainEnvelope::default()
+            .check(f64::NAN, 0.02, StabilityBound::Enforce)
+            .unwrap_err();
+        assert!(e.why.contains("finite"), "{}", e.why);
+    }
+
+    #[test]
+    fn a_watchdog_that_trips_on_the_first_late_sample_is_refused() {
+        let text = shipped().replace("max_bad_cycles = 50", "max_bad_cycles = 0");
+        let e = parse_text(&text).unwrap_err().to_string();
+        assert!(
+            e.contains("watchdog.max_bad_cycles: must be at least 1"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_plant_clock_is_the_default_and_its_early_wake_must_fit_the_period() {
+        let cfg = parse_text(&shipped()).unwrap();
+        assert_eq!(cfg.file.realtime.clock, ClockSetting::Plant);
+        assert_eq!(cfg.wake_early_ns(), 50_000);
+        // At 20 kHz the default is a quarter period.
+        let fast = shipped().replace("rate_hz = 5000.0", "rate_hz = 20000.0");
+        let fast = fast.replace("law = \"ismc\"\nmode = \"smc\"\nkappa = 40.0     # N\neps = 0.02       # m/s\nff_delay = 3", "law = \"pfvsta\"\nk1 = 33.0\nk2 = 10000.0\nxi = 0.5\na = 0.5\nh1 = { per_accel = 0.01, base = 40.0 }\nh2 = { per_accel = 0.01, base = 20.0 }");
+        assert_eq!(parse_text(&fast).unwrap().wake_early_ns(), 12_500);
+        let text = shipped().replace("[realtime]\n", "[realtime]\nwake_early_us = 200\n");
+        let e = parse_text(&text).unwrap_err().to_string();
+        assert!(
+            e.contains("realtime.wake_early_us: must be shorter than the period"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_host_check_is_left_to_load() {
+        let text = shipped().replace("cpu = 1", "cpu = 4096");
+        assert!(parse_text(&text).is_ok());
+        let p = std::env::temp_dir().join(format!("servo-cfg-{}.toml", std::process::id()));
+        std::fs::write(&p, text).unwrap();
+        let e = load(&p).unwrap_err().to_string();
+        std::fs::remove_file(&p).ok();
+        assert!(
+            e.contains(": realtime.cpu: this machine has cores 0-"),
+            "{e}"
+        );
+    }
 }

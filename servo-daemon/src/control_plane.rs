@@ -7,29 +7,31 @@ use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use control::ismc::IsmcGains;
 use control::profile::{JerkLimitedMove, MoveLimits};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::{
-    ControlReply, ControlRequest, FaultCause, GainsOp, GainsReply, GainsRequest, PROTOCOL_VERSION,
-    RequestKind, ServoState, StatusSample, put_str,
+    ControlReply, ControlRequest, FaultCause, GainsOp, GainsReply, GainsRequest, LawKind, LawMode,
+    PROTOCOL_VERSION, RequestKind, ServoState, StatusSample, gains_flags, put_str,
 };
 use tracing::{info, warn};
 
-use crate::config::GainEnvelope;
+use crate::config::{GainEnvelope, StabilityBound};
 use crate::notify::Supervisor;
-use crate::shared::{Ack, LoopRequest, Shared, load_f64};
+use crate::shared::{Ack, GainsInForce, LoopReply, LoopRequest, Shared, load_f64};
 
 /// What the status says about the daemon that never changes.
 pub struct Identity {
-    /// Law name.
-    pub law: String,
+    /// The law that runs.
+    pub law: LawKind,
+    /// Its ISMC mode (`None` for the others).
+    pub law_mode: LawMode,
     /// Loop rate, Hz.
     pub rate_hz: f64,
-    /// 0 realtime, 1 lockstep.
-    pub clock: u32,
+    /// What paces the loop.
+    pub clock: ipc_types::ClockKind,
     /// The real-time setup was granted.
     pub realtime_ok: bool,
     /// Position limit, m (moves beyond it are refused).
@@ -48,75 +50,42 @@ pub struct Servers {
     pub gains: Server<ipc::Service, GainsRequest, (), GainsReply, ()>,
 }
 
-/// The ISMC gains the control plane has put in force (it is their only writer).
-struct GainsInForce {
-    gains: Option<IsmcGains>,
-    effective_cycle: u64,
-}
-
 /// Serves requests and publishes status until `shared.stop` is set.
 pub fn run(
     servers: &Servers,
     status: &Publisher<ipc::Service, StatusSample, ()>,
     shared: &Shared,
     id: &Identity,
-    initial_gains: Option<IsmcGains>,
     loop_allocations: impl Fn() -> u64,
 ) {
     let mut seq = 0u64;
     let mut last_status = Instant::now() - Duration::from_secs(1);
     let mut last_state = ServoState::Disabled;
-    let mut in_force = GainsInForce {
-        gains: initial_gains,
-        effective_cycle: 0,
-    };
     let mut systemd = Supervisor::from_env();
     while !shared.stop.load(Ordering::Relaxed) {
-        loop {
-            let req = match servers.control.receive() {
-                Ok(Some(r)) => r,
-                Ok(None) => break,
-                Err(e) => {
-                    warn!("control service: {e:?}");
-                    break;
-                }
-            };
-            let reply = handle(req.payload(), shared, id, &mut seq);
-            if let Err(e) = req.send_copy(reply) {
-                warn!("control reply: {e:?}");
-            }
-        }
-        loop {
-            let req = match servers.gains.receive() {
-                Ok(Some(r)) => r,
-                Ok(None) => break,
-                Err(e) => {
-                    warn!("gains service: {e:?}");
-                    break;
-                }
-            };
-            let reply = handle_gains(req.payload(), shared, id, &mut in_force, &mut seq);
-            if let Err(e) = req.send_copy(reply) {
-                warn!("gains reply: {e:?}");
-            }
-        }
+        serve(&servers.control, "control", |req| {
+            handle(req, shared, id, &mut seq)
+        });
+        serve(&servers.gains, "gains", |req| {
+            handle_gains(req, shared, &id.envelope, &mut seq)
+        });
         systemd.tick(shared.tele.cycles.load(Ordering::Relaxed));
-        let state = ServoState::from_u32(shared.tele.state.load(Ordering::Relaxed));
+        let state = loop_state(shared);
         if state != last_state {
             if state == ServoState::Faulted {
-                warn!(
-                    "state {} -> faulted: {}",
-                    last_state.name(),
-                    fault_text(shared)
-                );
+                warn!("state {last_state} -> faulted: {}", fault_text(shared));
             } else {
-                info!("state {} -> {}", last_state.name(), state.name());
+                info!("state {last_state} -> {state}");
             }
             last_state = state;
         }
         if last_status.elapsed() >= Duration::from_millis(100) {
             last_status = Instant::now();
             let _ = status.send_copy(status_sample(shared, id, loop_allocations()));
+        } else {
+            // A new subscriber (a `tuner-client status`) gets the last status now rather than
+            // at the next publication, up to 100 ms on.
+            let _ = status.update_connections();
         }
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -124,137 +93,145 @@ pub fn run(
     let _ = status.send_copy(status_sample(shared, id, loop_allocations()));
 }
 
-/// Hands a validated request to the loop and waits for its acknowledgement: what the loop
-/// did and the cycle it took effect at.
-fn submit(shared: &Shared, seq: &mut u64, req: LoopRequest) -> Result<(Ack, u64), &'static str> {
+/// Answers every waiting request of one service.
+fn serve<Req, Rep>(
+    server: &Server<ipc::Service, Req, (), Rep, ()>,
+    what: &str,
+    mut answer: impl FnMut(&Req) -> Rep,
+) where
+    Req: std::fmt::Debug + ZeroCopySend,
+    Rep: std::fmt::Debug + ZeroCopySend + Copy,
+{
+    loop {
+        let req = match server.receive() {
+            Ok(Some(r)) => r,
+            Ok(None) => break,
+            Err(e) => {
+                warn!("{what} service: cannot receive a request: {e:?}");
+                break;
+            }
+        };
+        let reply = answer(req.payload());
+        if let Err(e) = req.send_copy(reply) {
+            warn!("{what} service: cannot send the reply: {e:?}");
+        }
+    }
+}
+
+/// The loop's state (the loop stores only values of [`ServoState`]).
+fn loop_state(shared: &Shared) -> ServoState {
+    ServoState::try_from(shared.tele.state.load(Ordering::Relaxed)).unwrap_or(ServoState::Faulted)
+}
+
+/// Hands a validated request to the loop and waits for its reply: what the loop did, the
+/// cycle it took effect at and the gains in force after it.
+fn submit(shared: &Shared, seq: &mut u64, req: LoopRequest) -> Result<LoopReply, &'static str> {
     *seq += 1;
     if shared.mailbox.push((*seq, req)).is_err() {
         return Err("the loop's mailbox is full; try again");
     }
     let t0 = Instant::now();
-    while shared.ack_seq.load(Ordering::Acquire) != *seq {
+    loop {
+        // Replies to requests given up on are dropped here.
+        while let Some(r) = shared.replies.pop() {
+            if r.seq == *seq {
+                return Ok(r);
+            }
+        }
         if t0.elapsed() > Duration::from_secs(2) || shared.stop.load(Ordering::Relaxed) {
             return Err("the loop did not take the request within 2 s");
         }
         std::thread::sleep(Duration::from_micros(100));
     }
-    Ok((
-        Ack::from_u32(shared.ack.load(Ordering::Relaxed)),
-        shared.ack_cycle.load(Ordering::Relaxed),
-    ))
-}
-
-/// Checks live gains: finite, κ ≥ 0, ε > 0 (the law's own rule) and inside the envelope.
-fn validate_gains(kappa: f64, eps: f64, env: &GainEnvelope) -> Result<IsmcGains, String> {
-    let g = IsmcGains::new(kappa, eps).map_err(|e| e.to_string())?;
-    if !(env.kappa_min..=env.kappa_max).contains(&kappa) {
-        return Err(format!(
-            "kappa {kappa} is outside the envelope [{}, {}]",
-            env.kappa_min, env.kappa_max
-        ));
-    }
-    if !(env.eps_min..=env.eps_max).contains(&eps) {
-        return Err(format!(
-            "eps {eps} is outside the envelope [{}, {}]",
-            env.eps_min, env.eps_max
-        ));
-    }
-    Ok(g)
 }
 
 fn handle_gains(
     req: &GainsRequest,
     shared: &Shared,
-    id: &Identity,
-    in_force: &mut GainsInForce,
+    envelope: &GainEnvelope,
     seq: &mut u64,
 ) -> GainsReply {
-    let answer = |accepted: bool, in_force: &GainsInForce, msg: &str| {
-        let g = in_force.gains.unwrap_or(IsmcGains {
-            kappa: f64::NAN,
-            eps: f64::NAN,
-        });
+    let answer = |accepted: bool, g: Option<GainsInForce>, msg: &str| {
+        let (kappa, eps) = g
+            .and_then(|g| g.gains)
+            .map_or((f64::NAN, f64::NAN), |g| (g.kappa(), g.eps()));
         let mut r = GainsReply {
             cycle: shared.tele.cycle.load(Ordering::Relaxed),
-            timestamp_ns: ipc_types::monotonic_ns(),
+            timestamp_ns: servo_rt::now_ns(),
             protocol: PROTOCOL_VERSION,
             accepted: accepted as u32,
-            version: shared.tele.gains_version.load(Ordering::Relaxed),
-            effective_cycle: in_force.effective_cycle,
-            kappa: g.kappa,
-            eps: g.eps,
+            version: g.map_or(0, |g| g.version),
+            effective_cycle: g.map_or(0, |g| g.effective_cycle),
+            kappa,
+            eps,
             message: [0; 120],
         };
         put_str(&mut r.message, msg);
         r
     };
-    if req.protocol != PROTOCOL_VERSION {
-        let msg = format!(
-            "protocol version mismatch: request {}, daemon {PROTOCOL_VERSION}",
-            req.protocol
-        );
-        return answer(false, in_force, &msg);
-    }
-    if in_force.gains.is_none() {
-        return answer(
-            false,
-            in_force,
-            &format!("law {} has no kappa/eps gains", id.law),
-        );
-    }
-    if req.op == GainsOp::Get as u32 {
-        return answer(true, in_force, "ok");
-    }
-    if req.op != GainsOp::Set as u32 {
-        return answer(
-            false,
-            in_force,
-            &format!("unknown gains operation {}", req.op),
-        );
-    }
-    let g = match validate_gains(req.kappa, req.eps, &id.envelope) {
-        Ok(g) => g,
-        Err(why) => {
-            warn!("gains refused: {why}");
-            return answer(
-                false,
-                in_force,
-                &format!("refused: {why}; the running gains stay"),
-            );
-        }
+    let op = match GainsOp::try_from(req.op) {
+        Ok(op) => op,
+        Err(e) => return answer(false, None, &e.to_string()),
     };
-    match submit(shared, seq, LoopRequest::SetGains(g)) {
-        Ok((Ack::Done, cycle)) => {
-            *in_force = GainsInForce {
-                gains: Some(g),
-                effective_cycle: cycle,
-            };
-            let version = shared.tele.gains_version.load(Ordering::Relaxed);
-            info!(
-                "gains v{version}: kappa {} N, eps {} m/s from cycle {cycle}",
-                g.kappa, g.eps
+    let loop_req = match op {
+        GainsOp::Get => LoopRequest::GetGains,
+        GainsOp::Set => match envelope.check(req.kappa, req.eps, bound(req.flags)) {
+            Ok(g) => LoopRequest::SetGains(g),
+            Err(why) => {
+                warn!("gains refused: {why}");
+                let in_force = submit(shared, seq, LoopRequest::GetGains)
+                    .ok()
+                    .map(|r| r.gains);
+                return answer(
+                    false,
+                    in_force,
+                    &format!("refused: {why}; the running gains stay"),
+                );
+            }
+        },
+    };
+    let r = match submit(shared, seq, loop_req) {
+        Ok(r) => r,
+        Err(why) => return answer(false, None, why),
+    };
+    let Some(g) = r.gains.gains else {
+        return answer(false, Some(r.gains), "this law has no kappa/eps gains");
+    };
+    match (op, r.ack) {
+        (GainsOp::Get, _) => answer(true, Some(r.gains), "ok"),
+        (GainsOp::Set, Ack::Done) => {
+            let msg = format!(
+                "kappa {} eps {} in force from cycle {}",
+                g.kappa(),
+                g.eps(),
+                r.cycle
             );
-            answer(
-                true,
-                in_force,
-                &format!(
-                    "kappa {} eps {} in force from cycle {cycle}",
-                    g.kappa, g.eps
-                ),
-            )
+            let past = envelope.past_bound(&g);
+            shared.gains_past_limit.store(past, Ordering::Relaxed);
+            let msg = if past {
+                format!("{msg}, PAST the κ/ε stability bound (overridden)")
+            } else {
+                msg
+            };
+            info!("gains v{}: {msg}", r.gains.version);
+            answer(true, Some(r.gains), &msg)
         }
-        Ok((_, _)) => answer(
-            false,
-            in_force,
-            &format!("law {} has no kappa/eps gains", id.law),
-        ),
-        Err(why) => answer(false, in_force, why),
+        (GainsOp::Set, _) => answer(false, Some(r.gains), "this law has no kappa/eps gains"),
+    }
+}
+
+fn bound(flags: u32) -> StabilityBound {
+    if flags & gains_flags::PAST_STABILITY_LIMIT != 0 {
+        StabilityBound::Override
+    } else {
+        StabilityBound::Enforce
     }
 }
 
 fn fault_text(shared: &Shared) -> String {
     let t = &shared.tele;
-    let cause = FaultCause::from_u32(t.last_fault.load(Ordering::Relaxed));
+    let cause =
+        FaultCause::try_from(t.last_fault.load(Ordering::Relaxed)).unwrap_or(FaultCause::None);
     if cause == FaultCause::None {
         return String::new();
     }
@@ -268,7 +245,7 @@ fn fault_text(shared: &Shared) -> String {
 fn reply(shared: &Shared, accepted: bool, start_cycle: u64, msg: &str) -> ControlReply {
     let mut r = ControlReply {
         cycle: shared.tele.cycle.load(Ordering::Relaxed),
-        timestamp_ns: ipc_types::monotonic_ns(),
+        timestamp_ns: servo_rt::now_ns(),
         protocol: PROTOCOL_VERSION,
         accepted: accepted as u32,
         state: shared.tele.state.load(Ordering::Relaxed),
@@ -281,24 +258,10 @@ fn reply(shared: &Shared, accepted: bool, start_cycle: u64, msg: &str) -> Contro
 }
 
 fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -> ControlReply {
-    if req.protocol != PROTOCOL_VERSION {
-        return reply(
-            shared,
-            false,
-            u64::MAX,
-            &format!(
-                "protocol version mismatch: request {}, daemon {PROTOCOL_VERSION}",
-                req.protocol
-            ),
-        );
-    }
-    let Some(kind) = RequestKind::from_u32(req.kind) else {
-        return reply(
-            shared,
-            false,
-            u64::MAX,
-            &format!("unknown request kind {}", req.kind),
-        );
+    // The protocol version was checked when the client's port opened the service.
+    let kind = match RequestKind::try_from(req.kind) {
+        Ok(k) => k,
+        Err(e) => return reply(shared, false, u64::MAX, &e.to_string()),
     };
     let loop_req = match kind {
         RequestKind::Status => return reply(shared, true, u64::MAX, "ok"),
@@ -349,7 +312,7 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
         }
     };
     let (ack, cycle) = match submit(shared, seq, loop_req) {
-        Ok(a) => a,
+        Ok(r) => (r.ack, r.cycle),
         Err(why) => return reply(shared, false, u64::MAX, why),
     };
     let (ok, msg) = match (ack, loop_req) {
@@ -371,9 +334,13 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
             format!("refused: faulted ({}); reset first", fault_text(shared)),
         ),
         (Ack::NotEnabled, _) => (false, "refused: not enabled".into()),
+        (Ack::MoveRefused, _) => (
+            false,
+            "refused: the profile cannot reach the target from the current setpoint".into(),
+        ),
         (Ack::Busy, _) => (false, "refused: a move is in progress".into()),
         (Ack::NotFaulted, _) => (false, "refused: not faulted".into()),
-        (Ack::NoGains, _) | (Ack::Done, LoopRequest::SetGains(_)) => {
+        (Ack::NoGains, _) | (Ack::Done, LoopRequest::SetGains(_) | LoopRequest::GetGains) => {
             (false, "gains go through the gains service".into())
         }
     };
@@ -393,11 +360,11 @@ fn status_sample(shared: &Shared, id: &Identity, allocs: u64) -> StatusSample {
     let state = t.state.load(Ordering::Relaxed);
     let mut s = StatusSample {
         cycle: t.cycle.load(Ordering::Relaxed),
-        timestamp_ns: ipc_types::monotonic_ns(),
+        timestamp_ns: servo_rt::now_ns(),
         protocol: PROTOCOL_VERSION,
         state,
         last_fault: t.last_fault.load(Ordering::Relaxed),
-        fault_active: (ServoState::from_u32(state) == ServoState::Faulted) as u32,
+        fault_active: (loop_state(shared) == ServoState::Faulted) as u32,
         fault_cycle: t.fault_cycle.load(Ordering::Relaxed),
         rate_hz: id.rate_hz,
         gains_version: t.gains_version.load(Ordering::Relaxed),
@@ -412,15 +379,19 @@ fn status_sample(shared: &Shared, id: &Identity, allocs: u64) -> StatusSample {
         loop_allocations: allocs,
         latency: t.latency.stats(),
         compute: t.compute.stats(),
+        command_delay: t.command_delay.stats(),
+        late_commands: t.late_commands.load(Ordering::Relaxed),
         position_m: load_f64(&t.position_m),
         error_m: load_f64(&t.error_m),
         command_n: load_f64(&t.command_n),
         realtime_ok: id.realtime_ok as u32,
-        clock: id.clock,
-        law: [0; 32],
+        clock: id.clock as u32,
+        gains_past_limit: shared.gains_past_limit.load(Ordering::Relaxed) as u32,
+        reserved: 0,
+        law: id.law as u32,
+        law_mode: id.law_mode as u32,
         fault_detail: [0; 96],
     };
-    put_str(&mut s.law, &id.law);
     put_str(&mut s.fault_detail, &fault_text(shared));
     s
 }

@@ -22,24 +22,28 @@ use ipc_types::{
     command_flags, services::newest, trace_flags,
 };
 
-use crate::rt;
-use crate::shared::{Ack, LoopRequest, Shared, store_f64};
-
-/// The ports the loop uses, created on the loop thread before it starts.
-pub struct LoopPorts {
-    /// Encoder samples from the plant side.
-    pub encoder: Subscriber<ipc::Service, EncoderSample, ()>,
-    /// Commands to the plant side.
-    pub command: ipc_types::services::CommandWriter,
-    /// The external setpoint stream, if that is the source.
-    pub setpoint: Option<Subscriber<ipc::Service, SetpointSample, ()>>,
-}
+use crate::ports::LoopPorts;
+use crate::shared::{Ack, GainsInForce, LoopReply, LoopRequest, Shared, Telemetry, store_f64};
 
 /// What paces the loop.
 #[derive(Debug, Clone, Copy)]
 pub enum Clock {
-    /// Absolute-time ticks on CLOCK_MONOTONIC.
-    Realtime {
+    /// The plant's samples: the plant side owns the clock (as a bus cycle or a sync signal
+    /// does); the loop sleeps until just before the next sample is due, then polls for it.
+    Plant {
+        /// Period, ns.
+        period_ns: u64,
+        /// Start polling this long before the sample is due, ns (the loop's own wake-up
+        /// latency is hidden in it).
+        early_ns: u64,
+        /// Spin this long, ns, then sleep `sleep_ns` between polls (a plant that has gone
+        /// quiet costs no CPU).
+        spin_ns: u64,
+        /// Sleep between polls after the spin, ns.
+        sleep_ns: u64,
+    },
+    /// Absolute-time ticks on CLOCK_MONOTONIC (I/O that the loop polls itself).
+    Timer {
         /// Period, ns.
         period_ns: u64,
     },
@@ -77,6 +81,24 @@ pub struct ServoParams {
     pub stream_max_age_ns: u64,
 }
 
+impl ServoParams {
+    /// The state machine's parameters of a checked config.
+    pub fn from_config(cfg: &crate::config::Config) -> Self {
+        let f = &cfg.file;
+        Self {
+            period_s: cfg.period_s,
+            safe_n: f.safe.command_n,
+            max_bad_cycles: f.watchdog.max_bad_cycles,
+            max_sample_age_ns: f.watchdog.max_sample_age_us * 1000,
+            position_limit_m: f.limits.position_m,
+            error_limit_m: f.limits.error_m,
+            command_limit_n: f.limits.command_n,
+            stream: f.setpoint.source == crate::config::SetpointSource::Stream,
+            stream_max_age_ns: f.setpoint.stream_max_age_us * 1000,
+        }
+    }
+}
+
 /// The servo state machine and the law: pure apart from its inputs, so tests can drive it.
 pub struct Servo {
     p: ServoParams,
@@ -84,14 +106,22 @@ pub struct Servo {
     state: ServoState,
     expected: Option<u64>,
     bad_run: u32,
+    /// The most telling cause seen in the current run of bad cycles.
+    bad_cause: FaultCause,
     stale_sp_run: u32,
     last_u: f64,
+    /// The position of the last sample the law ran on, m.
+    last_y: f64,
     hold: Setpoint,
     profile: Option<Scheduled<JerkLimitedMove>>,
     stream_sp: Option<SetpointSample>,
     fault: FaultCause,
     fault_cycle: u64,
     gains_version: u64,
+    gains_cycle: u64,
+    /// The trace records of the cycles the last catch-up stepped through, oldest first
+    /// (sized for the longest gap, so the loop does not allocate).
+    missed: Vec<TraceSample>,
 }
 
 /// One cycle's result.
@@ -122,6 +152,36 @@ pub struct SampleVerdict {
     pub stale_setpoint: bool,
 }
 
+impl SampleVerdict {
+    /// The fault a run of bad cycles ending with this one means.
+    fn cause(&self) -> FaultCause {
+        if self.non_finite {
+            FaultCause::NonFiniteSample
+        } else if self.out_of_sequence {
+            FaultCause::OutOfSequence
+        } else if self.stale {
+            FaultCause::StaleSamples
+        } else {
+            FaultCause::MissingSamples
+        }
+    }
+}
+
+/// The sample of this cycle as the loop reads it.
+#[derive(Debug, Clone, Copy)]
+struct Reading {
+    /// The cycle to answer.
+    cycle: u64,
+    /// The sample can be used by the law.
+    good: bool,
+    /// The measured position, m (NaN without a sample).
+    y: f64,
+    /// Whether the command of this cycle goes out.
+    publish: bool,
+    /// Cycles the plant latched that the loop never saw, just before this one.
+    skipped: u64,
+}
+
 impl Servo {
     /// Disabled, with `law`.
     pub fn new(p: ServoParams, law: AnyLaw) -> Self {
@@ -131,15 +191,25 @@ impl Servo {
             state: ServoState::Disabled,
             expected: None,
             bad_run: 0,
+            bad_cause: FaultCause::MissingSamples,
             stale_sp_run: 0,
             last_u: p.safe_n,
+            last_y: f64::NAN,
             hold: Setpoint::default(),
             profile: None,
             stream_sp: None,
             fault: FaultCause::None,
             fault_cycle: 0,
             gains_version: 0,
+            gains_cycle: 0,
+            missed: Vec::with_capacity(p.max_bad_cycles as usize + 1),
         }
+    }
+
+    /// Takes the trace records of the cycles stepped through after a gap, oldest first: they
+    /// go out before the record of the cycle that ended the gap.
+    pub fn take_missed(&mut self) -> std::vec::Drain<'_, TraceSample> {
+        self.missed.drain(..)
     }
 
     /// The state.
@@ -155,6 +225,15 @@ impl Servo {
     /// True while a move is being followed at `cycle`.
     pub fn profile_active(&self, cycle: u64) -> bool {
         self.profile.is_some_and(|p| cycle < p.end_k())
+    }
+
+    /// The gains in force: the law owns them, this reports them.
+    pub fn gains_in_force(&self) -> GainsInForce {
+        GainsInForce {
+            gains: self.law.ismc_gains(),
+            version: self.gains_version,
+            effective_cycle: self.gains_cycle,
+        }
     }
 
     fn trip(&mut self, cause: FaultCause, cycle: u64) {
@@ -182,6 +261,7 @@ impl Servo {
                 ServoState::Disabled => {
                     self.state = ServoState::Enabled;
                     self.law.reset();
+                    self.last_y = f64::NAN;
                     self.hold = Setpoint::hold(y);
                     self.profile = None;
                     self.bad_run = 0;
@@ -215,8 +295,7 @@ impl Servo {
                         });
                         Ack::Done
                     }
-                    // Limits and target were checked by the control plane.
-                    Err(_) => Ack::NotEnabled,
+                    Err(_) => Ack::MoveRefused,
                 }
             }
             LoopRequest::ResetFault => {
@@ -232,20 +311,18 @@ impl Servo {
             LoopRequest::SetGains(g) => match self.law.set_ismc_gains(g) {
                 Ok(()) => {
                     self.gains_version += 1;
+                    self.gains_cycle = cycle;
                     Ack::Done
                 }
                 Err(_) => Ack::NoGains,
             },
+            LoopRequest::GetGains => Ack::Done,
         }
     }
 
-    /// Version of the gains in force (0 = the configured ones).
-    pub fn gains_version(&self) -> u64 {
-        self.gains_version
-    }
-
-    /// Runs one cycle on the newest sample (if any) and a request (if any). Returns `None`
-    /// while no plant has been seen (nothing to answer).
+    /// Runs one cycle on the newest sample (if any) and a request (if any): read the sample,
+    /// take the request at the cycle boundary, update the law, write command and trace.
+    /// Returns `None` while no plant has been seen (nothing to answer).
     pub fn cycle(
         &mut self,
         sample: Option<EncoderSample>,
@@ -254,63 +331,86 @@ impl Servo {
         stream: Option<SetpointSample>,
         verdict: &mut SampleVerdict,
     ) -> (Option<CycleOut>, Option<(Ack, u64)>) {
-        let enabled = self.state == ServoState::Enabled;
-        // The cycle to answer: a sample's own cycle, except that an out-of-sequence sample
-        // is answered (with the held command) for the cycle the plant should be at.
-        let (cycle, good, y, publish) = match sample {
-            Some(s) => {
-                let non_finite = !s.position_m.is_finite();
-                let stale = now_ns.saturating_sub(s.timestamp_ns) > self.p.max_sample_age_ns;
-                let (oos, gap) = match self.expected {
-                    None => (false, 0),
-                    Some(e) if s.cycle == e => (false, 0),
-                    // A short forward gap: samples were lost, this one is good.
-                    Some(e)
-                        if s.cycle > e && s.cycle - e <= u64::from(self.p.max_bad_cycles) + 1 =>
-                    {
-                        (false, s.cycle - e)
-                    }
-                    Some(_) => (true, 0),
-                };
-                if enabled {
-                    verdict.non_finite = non_finite;
-                    verdict.out_of_sequence = oos;
-                    verdict.stale = stale;
-                    verdict.missed_count = gap;
-                }
-                let cycle = match (enabled && oos, self.expected) {
-                    (true, Some(e)) => e,
-                    _ => s.cycle,
-                };
-                (cycle, !(non_finite || oos || stale), s.position_m, true)
-            }
-            None => match self.expected {
-                // Nothing to answer: the plant holds its period open (or its actuator holds
-                // the last force) until the sample comes. Faulted, the safe command is
-                // asserted anyway.
-                Some(e) => {
-                    verdict.missed = enabled;
-                    (e, false, f64::NAN, self.state == ServoState::Faulted)
-                }
-                None => {
-                    let ack = request.map(|r| (self.handle(r, 0, false, f64::NAN), 0));
-                    return (None, ack);
-                }
-            },
+        let Some(r) = self.read(sample, now_ns, verdict) else {
+            let ack = request.map(|r| (self.handle(r, 0, false, f64::NAN), 0));
+            return (None, ack);
         };
-        if sample.is_some() {
-            self.expected = Some(cycle.wrapping_add(1));
+        let ack = request.map(|req| (self.handle(req, r.cycle, r.good, r.y), r.cycle));
+        let (sp, mut flags) = self.reference(r.cycle, now_ns, stream, verdict);
+        let (out, u, cmd_flags, law_flags) = self.update(&r, &sp, verdict);
+        flags |= law_flags;
+        (Some(self.write(&r, &sp, &out, u, cmd_flags, flags)), ack)
+    }
+
+    /// Read: checks the sample against the expected cycle, its age and its value.
+    fn read(
+        &mut self,
+        sample: Option<EncoderSample>,
+        now_ns: u64,
+        verdict: &mut SampleVerdict,
+    ) -> Option<Reading> {
+        let enabled = self.state == ServoState::Enabled;
+        let Some(s) = sample else {
+            // Nothing to answer but the cycle the plant should be at; Faulted, the safe
+            // command is asserted anyway.
+            let e = self.expected?;
+            verdict.missed = enabled;
+            return Some(Reading {
+                cycle: e,
+                good: false,
+                y: f64::NAN,
+                publish: self.state == ServoState::Faulted,
+                skipped: 0,
+            });
+        };
+        let non_finite = !s.position_m.is_finite();
+        let stale = now_ns.saturating_sub(s.timestamp_ns) > self.p.max_sample_age_ns;
+        let (oos, gap) = match self.expected {
+            None => (false, 0),
+            Some(e) if s.cycle == e => (false, 0),
+            // A short forward gap: samples were lost, this one is good.
+            Some(e) if s.cycle > e && s.cycle - e <= u64::from(self.p.max_bad_cycles) + 1 => {
+                (false, s.cycle - e)
+            }
+            Some(_) => (true, 0),
+        };
+        if enabled {
+            verdict.non_finite = non_finite;
+            verdict.out_of_sequence = oos;
+            verdict.stale = stale;
+            verdict.missed_count = gap;
         }
+        // An out-of-sequence sample is answered (with the held command) for the cycle the
+        // plant should be at.
+        let cycle = match (enabled && oos, self.expected) {
+            (true, Some(e)) => e,
+            _ => s.cycle,
+        };
+        self.expected = Some(cycle.wrapping_add(1));
+        Some(Reading {
+            cycle,
+            good: !(non_finite || oos || stale),
+            y: s.position_m,
+            publish: true,
+            skipped: gap,
+        })
+    }
 
-        let ack = request.map(|r| (self.handle(r, cycle, good, y), cycle));
-
+    /// The setpoint of this cycle: the profile's, or the external stream's while it is fresh.
+    fn reference(
+        &mut self,
+        cycle: u64,
+        now_ns: u64,
+        stream: Option<SetpointSample>,
+        verdict: &mut SampleVerdict,
+    ) -> (Setpoint, u32) {
+        let mut flags = 0;
+        let mut sp = self.setpoint(cycle);
         if self.p.stream {
             if let Some(s) = stream {
                 self.stream_sp = Some(s);
             }
         }
-        let mut flags = 0;
-        let mut sp = self.setpoint(cycle);
         if self.p.stream && self.state == ServoState::Enabled {
             flags |= trace_flags::EXTERNAL_SETPOINT;
             match self.stream_sp {
@@ -335,70 +435,146 @@ impl Servo {
         if self.profile_active(cycle) {
             flags |= trace_flags::PROFILE_ACTIVE;
         }
+        (sp, flags)
+    }
 
+    /// The limit a law output passes, if any.
+    fn limit_passed(&self, out: &LawOutput, y: f64) -> Option<FaultCause> {
+        let p = &self.p;
+        if !out.u_n.is_finite() {
+            Some(FaultCause::NonFiniteCommand)
+        } else if y.abs() > p.position_limit_m {
+            Some(FaultCause::PositionLimit)
+        } else if out.error_m.abs() > p.error_limit_m {
+            Some(FaultCause::ErrorLimit)
+        } else if out.u_n.abs() > p.command_limit_n {
+            Some(FaultCause::CommandLimit)
+        } else {
+            None
+        }
+    }
+
+    /// Update: steps the law on a good sample, holds the last command on a bad one, trips
+    /// on a limit or a run of bad samples. Returns the law's output, the command, its flags
+    /// and the trace flags it adds.
+    fn update(
+        &mut self,
+        r: &Reading,
+        sp: &Setpoint,
+        verdict: &SampleVerdict,
+    ) -> (LawOutput, f64, u32, u32) {
         let mut out = LawOutput::default();
-        let mut cmd_flags = command_flags::SAFE;
-        let mut u = self.p.safe_n;
         if self.state == ServoState::Enabled {
-            if good {
+            if r.good {
                 self.bad_run = 0;
-                out = self.law.step(&sp, y);
-                let p = &self.p;
-                let cause = if !out.u_n.is_finite() {
-                    Some(FaultCause::NonFiniteCommand)
-                } else if y.abs() > p.position_limit_m {
-                    Some(FaultCause::PositionLimit)
-                } else if out.error_m.abs() > p.error_limit_m {
-                    Some(FaultCause::ErrorLimit)
-                } else if out.u_n.abs() > p.command_limit_n {
-                    Some(FaultCause::CommandLimit)
-                } else {
-                    None
-                };
-                match cause {
-                    Some(c) => self.trip(c, cycle),
+                self.catch_up(r);
+                out = self.law.step(sp, r.y);
+                self.last_y = r.y;
+                match self.limit_passed(&out, r.y) {
+                    Some(c) => self.trip(c, r.cycle),
                     None => {
-                        u = out.u_n;
-                        self.last_u = u;
-                        cmd_flags = command_flags::ENABLED;
+                        self.last_u = out.u_n;
+                        return (out, out.u_n, command_flags::ENABLED, 0);
                     }
                 }
             } else {
-                flags |= trace_flags::BAD_SAMPLE;
-                self.bad_run += 1;
-                if self.bad_run > self.p.max_bad_cycles {
-                    let cause = if verdict.non_finite {
-                        FaultCause::NonFiniteSample
-                    } else if verdict.out_of_sequence {
-                        FaultCause::OutOfSequence
-                    } else if verdict.stale {
-                        FaultCause::StaleSamples
-                    } else {
-                        FaultCause::MissingSamples
-                    };
-                    self.trip(cause, cycle);
-                } else {
-                    u = self.last_u;
-                    cmd_flags = command_flags::ENABLED | command_flags::HOLD;
-                    out.u_n = u;
+                if self.bad_run == 0 {
+                    self.bad_cause = FaultCause::MissingSamples;
                 }
+                self.bad_run += 1;
+                // Following the plant, cycles with no sample interleave with the bad samples
+                // themselves: the run is named for the worst kind in it, not its last cycle.
+                let cause = verdict.cause();
+                if cause != FaultCause::MissingSamples {
+                    self.bad_cause = cause;
+                }
+                if self.bad_run > self.p.max_bad_cycles {
+                    self.trip(self.bad_cause, r.cycle);
+                } else {
+                    out.u_n = self.last_u;
+                    let flags = command_flags::ENABLED | command_flags::HOLD;
+                    return (out, self.last_u, flags, trace_flags::BAD_SAMPLE);
+                }
+                return (
+                    self.safe_output(sp, r.y),
+                    self.p.safe_n,
+                    command_flags::SAFE,
+                    trace_flags::BAD_SAMPLE,
+                );
             }
         }
-        if self.state != ServoState::Enabled {
-            out = LawOutput {
-                error_m: sp.position_m - y,
-                u_n: u,
-                ..LawOutput::default()
-            };
+        (
+            self.safe_output(sp, r.y),
+            self.p.safe_n,
+            command_flags::SAFE,
+            0,
+        )
+    }
+
+    /// Steps the law through the cycles the loop never saw (a gap of missed samples), on the
+    /// straight line from the last sample to this one, so that its derivative, integrator
+    /// and fractional memory see every period pass rather than one step spanning many (at
+    /// 10 kHz a 3 ms host stall otherwise reads as a 30× derivative spike). Their commands
+    /// were never sent: each is traced (flagged `MISSED`) with the command the plant held.
+    fn catch_up(&mut self, r: &Reading) {
+        self.missed.clear();
+        if r.skipped == 0 || !self.last_y.is_finite() {
+            return;
         }
+        let first = r.cycle - r.skipped;
+        let n = (r.skipped + 1) as f64;
+        for j in 0..r.skipped {
+            let y = self.last_y + (r.y - self.last_y) * (j + 1) as f64 / n;
+            let sp = self.setpoint(first + j);
+            let out = self.law.step(&sp, y);
+            let record = self.trace(first + j, &sp, y, &out, self.last_u, trace_flags::MISSED);
+            self.missed.push(record);
+        }
+    }
+
+    fn safe_output(&self, sp: &Setpoint, y: f64) -> LawOutput {
+        LawOutput {
+            error_m: sp.position_m - y,
+            u_n: self.p.safe_n,
+            ..LawOutput::default()
+        }
+    }
+
+    /// Write: the command and the trace sample of this cycle.
+    fn write(
+        &self,
+        r: &Reading,
+        sp: &Setpoint,
+        out: &LawOutput,
+        u: f64,
+        cmd_flags: u32,
+        flags: u32,
+    ) -> CycleOut {
         let command = ActuatorCommand {
-            cycle,
+            cycle: r.cycle,
             timestamp_ns: 0,
             force_n: u,
             flags: cmd_flags,
             reserved: 0,
         };
-        let trace = TraceSample {
+        CycleOut {
+            command,
+            trace: self.trace(r.cycle, sp, r.y, out, u, flags),
+            publish_command: r.publish || self.state == ServoState::Faulted,
+        }
+    }
+
+    /// The trace record of `cycle` (its times are stamped when it is published).
+    fn trace(
+        &self,
+        cycle: u64,
+        sp: &Setpoint,
+        y: f64,
+        out: &LawOutput,
+        u: f64,
+        flags: u32,
+    ) -> TraceSample {
+        TraceSample {
             cycle,
             timestamp_ns: 0,
             r_m: sp.position_m,
@@ -415,22 +591,16 @@ impl Servo {
             profile_start_cycle: self.profile.map_or(u64::MAX, |p| p.start_k),
             state: self.state as u32,
             flags,
-        };
-        (
-            Some(CycleOut {
-                command,
-                trace,
-                publish_command: publish || self.state == ServoState::Faulted,
-            }),
-            ack,
-        )
+            wake_ns: 0,
+            command_delay_ns: 0,
+        }
     }
 
     /// The command to send on the way out: the safe command for the next cycle.
     pub fn safe_command(&self) -> ActuatorCommand {
         ActuatorCommand {
             cycle: self.expected.unwrap_or(0),
-            timestamp_ns: rt::now_ns(),
+            timestamp_ns: servo_rt::now_ns(),
             force_n: self.p.safe_n,
             flags: command_flags::SAFE,
             reserved: 0,
@@ -444,145 +614,431 @@ impl Servo {
 /// after the daemon is connected by the loop itself.
 pub const WARM_UP_CYCLES: u64 = 1000;
 
-/// Runs the loop until `shared.stop` is set, then outputs the safe command.
-pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) {
-    let tele = &shared.tele;
-    let mut next_deadline = rt::now_ns();
-    if let Clock::Realtime { period_ns } = clock {
-        next_deadline += period_ns;
+/// What the wait of one cycle brought.
+struct Wake {
+    /// When the loop woke, ns.
+    woke_ns: u64,
+    /// The newest sample, if one came.
+    sample: Option<EncoderSample>,
+    /// Wake-up latency: behind the tick (own timer) or behind the sample's stamp, ns.
+    latency_ns: Option<u64>,
+    /// The tick was missed by more than a period.
+    overrun: bool,
+}
+
+/// The loop's clock and what it remembers between cycles.
+struct Pacer {
+    clock: Clock,
+    /// Own timer: the next tick; following the plant: when its next sample is due.
+    next_deadline_ns: u64,
+    /// The loop's period, ns: a command written later than this after its sample's latch
+    /// is late.
+    period_ns: u64,
+    /// Lockstep: (cycle, wake-up time, write time) of the last command an Enabled cycle wrote.
+    sent: Option<(u64, u64, u64)>,
+}
+
+impl Pacer {
+    fn new(clock: Clock, period_ns: u64) -> Self {
+        let period = match clock {
+            Clock::Timer { period_ns } => period_ns,
+            Clock::Plant { .. } | Clock::Lockstep { .. } => 0,
+        };
+        Self {
+            clock,
+            next_deadline_ns: servo_rt::now_ns() + period,
+            period_ns,
+            sent: None,
+        }
     }
-    let mut cycles: u64 = 0;
-    // The cycle count at which the allocation counter is armed, once a sample has come.
-    let mut arm_at: Option<u64> = None;
-    // Lockstep: (cycle, wake-up time, write time) of the last command an Enabled cycle wrote.
-    let mut sent: Option<(u64, u64, u64)> = None;
-    while !shared.stop.load(Ordering::Relaxed) {
-        // 1. Wait.
-        let (woke, sample, latency_ns, overrun) = match clock {
-            Clock::Realtime { period_ns } => {
-                rt::sleep_until(next_deadline);
-                let woke = rt::now_ns();
-                let latency = woke.saturating_sub(next_deadline);
-                next_deadline += period_ns;
-                let mut overrun = false;
-                if woke >= next_deadline {
-                    // Resynchronise on the grid; never try to catch up.
-                    overrun = true;
-                    let behind = (woke - next_deadline) / period_ns + 1;
-                    next_deadline += behind * period_ns;
+
+    /// Waits for this cycle: the next sample of the plant, the absolute-time tick, or the
+    /// next sample in lockstep.
+    fn wait(
+        &mut self,
+        encoder: &Subscriber<ipc::Service, EncoderSample, ()>,
+        shared: &Shared,
+    ) -> Wake {
+        match self.clock {
+            Clock::Plant {
+                period_ns,
+                early_ns,
+                spin_ns,
+                sleep_ns,
+            } => {
+                let now = servo_rt::now_ns();
+                // Before the first sample (or after the plant went quiet for a period) the
+                // sample is due now.
+                let due = self.next_deadline_ns.max(now);
+                let from = due.saturating_sub(early_ns);
+                servo_rt::sleep_until(from);
+                let sample = servo_rt::clock::poll_until(
+                    from,
+                    due + period_ns,
+                    early_ns + spin_ns,
+                    sleep_ns,
+                    shared.stop,
+                    || newest(encoder),
+                );
+                let woke_ns = servo_rt::now_ns();
+                self.next_deadline_ns = match sample {
+                    Some(s) => s.timestamp_ns + period_ns,
+                    // Missed: the next one is due a period on.
+                    None => due + period_ns,
+                };
+                Wake {
+                    woke_ns,
+                    sample,
+                    latency_ns: sample.map(|s| woke_ns.saturating_sub(s.timestamp_ns)),
+                    overrun: false,
                 }
-                (woke, newest(&ports.encoder), Some(latency), overrun)
+            }
+            Clock::Timer { period_ns } => {
+                servo_rt::sleep_until(self.next_deadline_ns);
+                let woke_ns = servo_rt::now_ns();
+                let latency = woke_ns.saturating_sub(self.next_deadline_ns);
+                self.next_deadline_ns += period_ns;
+                let overrun = woke_ns >= self.next_deadline_ns;
+                if overrun {
+                    // Resynchronise on the grid; never try to catch up.
+                    let behind = (woke_ns - self.next_deadline_ns) / period_ns + 1;
+                    self.next_deadline_ns += behind * period_ns;
+                }
+                Wake {
+                    woke_ns,
+                    sample: newest(encoder),
+                    latency_ns: Some(latency),
+                    overrun,
+                }
             }
             Clock::Lockstep {
                 timeout_ns,
                 spin_ns,
                 sleep_ns,
             } => {
-                let start = rt::now_ns();
-                let mut got = None;
-                loop {
-                    if let Some(s) = newest(&ports.encoder) {
-                        got = Some(s);
-                        break;
-                    }
-                    let t = rt::now_ns();
-                    if t - start > timeout_ns || shared.stop.load(Ordering::Relaxed) {
-                        break;
-                    }
-                    if t - start >= spin_ns {
-                        rt::sleep_until(t + sleep_ns);
-                    } else {
-                        std::hint::spin_loop();
-                    }
-                }
-                let woke = rt::now_ns();
-                let latency = got.map(|s: EncoderSample| woke.saturating_sub(s.timestamp_ns));
+                let start = servo_rt::now_ns();
+                let sample = servo_rt::clock::poll_until(
+                    start,
+                    start + timeout_ns,
+                    spin_ns,
+                    sleep_ns,
+                    shared.stop,
+                    || newest(encoder),
+                );
+                let woke_ns = servo_rt::now_ns();
                 // The plant answers command k with sample k + 1.
-                if let (Some(s), Some((k, woke_k, written))) = (got, sent.take()) {
+                if let (Some(s), Some((k, woke_k, written))) = (sample, self.sent.take()) {
                     if s.cycle == k.wrapping_add(1) {
-                        tele.round_trip.record(woke.saturating_sub(written));
-                        tele.lockstep_cycle.record(woke.saturating_sub(woke_k));
+                        shared
+                            .tele
+                            .round_trip
+                            .record(woke_ns.saturating_sub(written));
+                        shared
+                            .tele
+                            .lockstep_cycle
+                            .record(woke_ns.saturating_sub(woke_k));
                     }
                 }
-                (woke, got, latency, false)
+                Wake {
+                    woke_ns,
+                    sample,
+                    latency_ns: sample.map(|s| woke_ns.saturating_sub(s.timestamp_ns)),
+                    overrun: false,
+                }
             }
-        };
-        // 2. The request of this cycle boundary, the stream setpoint.
+        }
+    }
+}
+
+/// Runs the loop until `shared.stop` is set, then outputs the safe command.
+pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) {
+    let mut pacer = Pacer::new(clock, (servo.p.period_s * 1e9).round() as u64);
+    let mut cycles: u64 = 0;
+    // The cycle count at which the allocation counter is armed, once a sample has come.
+    let mut arm_at: Option<u64> = None;
+    while !shared.stop.load(Ordering::Relaxed) {
+        let wake = pacer.wait(&ports.encoder, shared);
+        // The request of this cycle boundary, the stream setpoint.
         let request = shared.mailbox.pop();
         let stream = ports.setpoint.as_ref().and_then(newest);
-        // 3. Check, set point, law.
         let mut v = SampleVerdict::default();
-        let (out, ack) = servo.cycle(sample, woke, request.map(|(_, r)| r), stream, &mut v);
-        // 4. Publish.
-        if let Some(mut out) = out {
-            let t = rt::now_ns();
-            out.command.timestamp_ns = t;
-            out.trace.timestamp_ns = t;
-            if overrun {
-                out.trace.flags |= trace_flags::OVERRUN;
-            }
-            if out.publish_command {
-                ports.command.write(out.command);
-                if out.command.flags & command_flags::ENABLED != 0 {
-                    sent = Some((out.command.cycle, woke, t));
-                }
-            }
-            // Telemetry leaves through a lock-free queue; the trace thread publishes it.
-            if shared.trace.push(out.trace).is_err() {
-                tele.trace_dropped.fetch_add(1, Ordering::Relaxed);
-            }
-            tele.cycle.store(out.command.cycle, Ordering::Relaxed);
-            store_f64(&tele.position_m, out.trace.y_m);
-            store_f64(&tele.error_m, out.trace.e_m);
-            store_f64(&tele.command_n, out.command.force_n);
-            tele.profile_active
-                .store(servo.profile_active(out.command.cycle), Ordering::Relaxed);
+        let (out, ack) = servo.cycle(
+            wake.sample,
+            wake.woke_ns,
+            request.map(|(_, r)| r),
+            stream,
+            &mut v,
+        );
+        if let Some(out) = out {
+            publish(ports, shared, servo, out, &wake, &mut pacer);
         }
-        if let (Some((seq, _)), Some((a, cyc))) = (request, ack) {
-            // Before the Release below, so whoever sees the ack sees the version it made.
-            tele.gains_version
-                .store(servo.gains_version(), Ordering::Relaxed);
-            shared.ack_cycle.store(cyc, Ordering::Relaxed);
-            shared.ack.store(a as u32, Ordering::Relaxed);
-            shared.ack_seq.store(seq, Ordering::Release);
+        if let (Some((seq, _)), Some((ack, cycle))) = (request, ack) {
+            // The queue is sized for the mailbox: a full one means nobody is waiting.
+            let _ = shared.replies.push(LoopReply {
+                seq,
+                ack,
+                cycle,
+                gains: servo.gains_in_force(),
+            });
         }
-        // 5. Statistics.
         cycles += 1;
-        if sample.is_some() && arm_at.is_none() {
+        if wake.sample.is_some() && arm_at.is_none() {
             arm_at = Some(cycles + WARM_UP_CYCLES);
         }
         if arm_at == Some(cycles) {
             // Start-up is over (ports connected to the plant, caches warm): from here on
             // every allocation of this thread is counted and reported.
-            crate::alloc::set_loop_thread(true);
+            servo_rt::alloc::count_this_thread(true);
         }
-        let done = rt::now_ns();
-        if let Some(l) = latency_ns {
-            tele.latency.record(l);
-        }
-        tele.compute.record(done.saturating_sub(woke));
-        tele.cycles.store(cycles, Ordering::Relaxed);
-        tele.state.store(servo.state() as u32, Ordering::Relaxed);
-        let (cause, at) = servo.fault();
-        tele.last_fault.store(cause as u32, Ordering::Relaxed);
-        tele.fault_cycle.store(at, Ordering::Relaxed);
-        let add = |a: &std::sync::atomic::AtomicU64, on: bool| {
-            if on {
-                a.fetch_add(1, Ordering::Relaxed);
-            }
-        };
-        add(&tele.overruns, overrun);
-        add(&tele.missed, v.missed);
-        if v.missed_count > 0 {
-            tele.missed.fetch_add(v.missed_count, Ordering::Relaxed);
-        }
-        add(&tele.late, v.stale);
-        add(&tele.out_of_sequence, v.out_of_sequence);
-        add(&tele.non_finite, v.non_finite);
-        add(&tele.stale_setpoints, v.stale_setpoint);
+        record(&shared.tele, servo, &wake, &v, cycles);
     }
-    // Safe command, then out.
     ports.command.write(servo.safe_command());
-    tele.state
+    shared
+        .tele
+        .state
         .store(ServoState::Disabled as u32, Ordering::Relaxed);
+}
+
+/// Write: the command to the plant, the trace sample to the trace thread's queue.
+fn publish(
+    ports: &LoopPorts,
+    shared: &Shared,
+    servo: &mut Servo,
+    mut out: CycleOut,
+    wake: &Wake,
+    pacer: &mut Pacer,
+) {
+    let tele = &shared.tele;
+    let t = servo_rt::now_ns();
+    for mut missed in servo.take_missed() {
+        missed.timestamp_ns = t;
+        if shared.trace.push(missed).is_err() {
+            tele.trace_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    out.command.timestamp_ns = t;
+    out.trace.timestamp_ns = t;
+    if wake.overrun {
+        out.trace.flags |= trace_flags::OVERRUN;
+    }
+    if let Some(s) = wake.sample {
+        out.trace.wake_ns = saturating_u32(wake.woke_ns.saturating_sub(s.timestamp_ns));
+    }
+    if out.publish_command {
+        ports.command.write(out.command);
+        if out.command.flags & command_flags::ENABLED != 0 {
+            pacer.sent = Some((out.command.cycle, wake.woke_ns, t));
+        }
+        if let Some(s) = wake.sample.filter(|s| s.cycle == out.command.cycle) {
+            let delay = t.saturating_sub(s.timestamp_ns);
+            out.trace.command_delay_ns = saturating_u32(delay);
+            tele.command_delay.record(delay);
+            if delay > pacer.period_ns {
+                tele.late_commands.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+    if shared.trace.push(out.trace).is_err() {
+        tele.trace_dropped.fetch_add(1, Ordering::Relaxed);
+    }
+    tele.cycle.store(out.command.cycle, Ordering::Relaxed);
+    store_f64(&tele.position_m, out.trace.y_m);
+    store_f64(&tele.error_m, out.trace.e_m);
+    store_f64(&tele.command_n, out.command.force_n);
+    tele.profile_active
+        .store(servo.profile_active(out.command.cycle), Ordering::Relaxed);
+}
+
+fn saturating_u32(ns: u64) -> u32 {
+    ns.min(u64::from(u32::MAX)) as u32
+}
+
+/// Statistics of the cycle, for the status.
+fn record(tele: &Telemetry, servo: &Servo, wake: &Wake, v: &SampleVerdict, cycles: u64) {
+    let done = servo_rt::now_ns();
+    if let Some(l) = wake.latency_ns {
+        tele.latency.record(l);
+    }
+    tele.compute.record(done.saturating_sub(wake.woke_ns));
+    tele.cycles.store(cycles, Ordering::Relaxed);
+    tele.state.store(servo.state() as u32, Ordering::Relaxed);
+    tele.gains_version
+        .store(servo.gains_in_force().version, Ordering::Relaxed);
+    let (cause, at) = servo.fault();
+    tele.last_fault.store(cause as u32, Ordering::Relaxed);
+    tele.fault_cycle.store(at, Ordering::Relaxed);
+    let add = |a: &std::sync::atomic::AtomicU64, n: u64| {
+        if n > 0 {
+            a.fetch_add(n, Ordering::Relaxed);
+        }
+    };
+    add(&tele.overruns, wake.overrun as u64);
+    add(&tele.missed, v.missed as u64 + v.missed_count);
+    add(&tele.late, v.stale as u64);
+    add(&tele.out_of_sequence, v.out_of_sequence as u64);
+    add(&tele.non_finite, v.non_finite as u64);
+    add(&tele.stale_setpoints, v.stale_setpoint as u64);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config;
+    use control::profile::MoveLimits;
+
+    fn servo() -> Servo {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../deploy/config/wafer-ismc.servo.toml"
+        ))
+        .unwrap();
+        let cfg = config::parse(&text, "t", std::path::Path::new(".")).unwrap();
+        Servo::new(ServoParams::from_config(&cfg), cfg.law)
+    }
+
+    fn sample(cycle: u64, now: u64) -> Option<EncoderSample> {
+        Some(EncoderSample {
+            cycle,
+            timestamp_ns: now,
+            position_m: 0.0,
+            applied_force_n: 0.0,
+            flags: 0,
+            reserved: 0,
+        })
+    }
+
+    fn step(
+        s: &mut Servo,
+        smp: Option<EncoderSample>,
+        req: Option<LoopRequest>,
+    ) -> (Option<CycleOut>, Option<Ack>) {
+        let mut v = SampleVerdict::default();
+        let (out, ack) = s.cycle(smp, smp.map_or(0, |x| x.timestamp_ns), req, None, &mut v);
+        (out, ack.map(|a| a.0))
+    }
+
+    #[test]
+    fn enable_needs_a_good_sample_and_a_move_needs_enabled() {
+        let mut s = servo();
+        assert_eq!(
+            step(&mut s, None, Some(LoopRequest::Enable)).1,
+            Some(Ack::NoSample)
+        );
+        let limits = MoveLimits {
+            velocity_mps: 1.0,
+            accel_mps2: 10.0,
+            jerk_mps3: 1000.0,
+        };
+        let mv = LoopRequest::Move {
+            target_m: 0.1,
+            limits,
+        };
+        assert_eq!(
+            step(&mut s, sample(0, 1), Some(mv)).1,
+            Some(Ack::NotEnabled)
+        );
+        assert_eq!(
+            step(&mut s, sample(1, 2), Some(LoopRequest::Enable)).1,
+            Some(Ack::Done)
+        );
+        assert_eq!(s.state(), ServoState::Enabled);
+        assert_eq!(step(&mut s, sample(2, 3), Some(mv)).1, Some(Ack::Done));
+        assert_eq!(step(&mut s, sample(3, 4), Some(mv)).1, Some(Ack::Busy));
+    }
+
+    #[test]
+    fn missing_samples_past_the_watchdog_fault_and_reset_disables() {
+        let mut s = servo();
+        step(&mut s, sample(0, 1), Some(LoopRequest::Enable));
+        let max = ServoParams::from_config(&{
+            let text = std::fs::read_to_string(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../deploy/config/wafer-ismc.servo.toml"
+            ))
+            .unwrap();
+            config::parse(&text, "t", std::path::Path::new(".")).unwrap()
+        })
+        .max_bad_cycles;
+        for i in 0..max {
+            let (out, _) = step(&mut s, None, None);
+            let out = out.unwrap();
+            assert_eq!(
+                out.command.flags,
+                command_flags::ENABLED | command_flags::HOLD,
+                "bad cycle {i}"
+            );
+            assert_eq!(out.command.cycle, 1, "the expected cycle is answered");
+        }
+        assert_eq!(s.state(), ServoState::Enabled);
+        step(&mut s, None, None);
+        assert_eq!(s.state(), ServoState::Faulted);
+        assert_eq!(s.fault().0, FaultCause::MissingSamples);
+        assert_eq!(
+            step(&mut s, sample(5, 9), Some(LoopRequest::Enable)).1,
+            Some(Ack::Faulted)
+        );
+        assert_eq!(
+            step(&mut s, sample(6, 10), Some(LoopRequest::ResetFault)).1,
+            Some(Ack::Done)
+        );
+        assert_eq!(s.state(), ServoState::Disabled);
+    }
+
+    #[test]
+    fn gains_change_at_the_cycle_boundary_and_are_reported_by_the_law() {
+        let mut s = servo();
+        step(&mut s, sample(0, 1), None);
+        let g = control::ismc::IsmcGains::new(100.0, 0.005).unwrap();
+        assert_eq!(
+            step(&mut s, sample(1, 2), Some(LoopRequest::SetGains(g))).1,
+            Some(Ack::Done)
+        );
+        let f = s.gains_in_force();
+        assert_eq!((f.gains, f.version, f.effective_cycle), (Some(g), 1, 1));
+        let (out, _) = step(&mut s, sample(2, 3), None);
+        assert_eq!(out.unwrap().trace.gains_version, 1);
+    }
+
+    fn sample_at(cycle: u64, y: f64) -> Option<EncoderSample> {
+        sample(cycle, cycle + 1).map(|s| EncoderSample { position_m: y, ..s })
+    }
+
+    #[test]
+    fn after_a_gap_the_law_is_stepped_through_the_missed_cycles() {
+        let (mut a, mut b) = (servo(), servo());
+        let mut u1 = 0.0;
+        for s in [&mut a, &mut b] {
+            step(s, sample_at(0, 0.0), Some(LoopRequest::Enable));
+            u1 = step(s, sample_at(1, 1e-6), None).0.unwrap().command.force_n;
+        }
+        // `a` never sees cycles 2-4; `b` sees them on the line from cycle 1 to cycle 5.
+        let (y1, y5) = (1e-6, 9e-6);
+        let mut seen = Vec::new();
+        for j in 0..3u64 {
+            let y = y1 + (y5 - y1) * (j + 1) as f64 / 4.0;
+            seen.push(step(&mut b, sample_at(2 + j, y), None).0.unwrap().trace);
+        }
+        let ua = step(&mut a, sample_at(5, y5), None)
+            .0
+            .unwrap()
+            .command
+            .force_n;
+        // The cycles `a` never saw are traced as `b` saw them, flagged, with the held command.
+        let missed: Vec<TraceSample> = a.take_missed().collect();
+        assert_eq!(missed.len(), 3);
+        for (m, s) in missed.iter().zip(&seen) {
+            assert_eq!(m.cycle, s.cycle);
+            assert_eq!(m.flags, s.flags | trace_flags::MISSED);
+            assert_eq!(m.sliding.to_bits(), s.sliding.to_bits());
+            assert_eq!(m.e_m.to_bits(), s.e_m.to_bits());
+            assert_eq!(m.u_n.to_bits(), u1.to_bits());
+        }
+        assert!(a.take_missed().next().is_none(), "taken once");
+        let ub = step(&mut b, sample_at(5, y5), None)
+            .0
+            .unwrap()
+            .command
+            .force_n;
+        assert_eq!(ua.to_bits(), ub.to_bits(), "{ua} {ub}");
+    }
 }

@@ -28,43 +28,56 @@ pub enum LoopRequest {
     },
     /// Faulted → Disabled.
     ResetFault,
-    /// New ISMC gains, validated against the envelope; the loop keeps every state.
+    /// New ISMC gains, built through [`crate::config::GainEnvelope::check`]; the loop keeps
+    /// every state.
     SetGains(IsmcGains),
+    /// Only the reply: the gains in force.
+    GetGains,
 }
 
 /// What the loop did with a request.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
 pub enum Ack {
     /// Done.
-    Done = 1,
+    Done,
     /// Enable refused: no good encoder sample.
-    NoSample = 2,
+    NoSample,
     /// Refused: the loop is Faulted (reset first).
-    Faulted = 3,
+    Faulted,
     /// Move refused: not Enabled.
-    NotEnabled = 4,
+    NotEnabled,
     /// Move refused: a move is in progress.
-    Busy = 5,
+    Busy,
+    /// Move refused by the profile generator from where the setpoint is now.
+    MoveRefused,
     /// Reset refused: not Faulted.
-    NotFaulted = 6,
+    NotFaulted,
     /// Gains refused: the law has no κ, ε.
-    NoGains = 7,
+    NoGains,
 }
 
-impl Ack {
-    /// From its number.
-    pub fn from_u32(v: u32) -> Self {
-        match v {
-            1 => Ack::Done,
-            2 => Ack::NoSample,
-            3 => Ack::Faulted,
-            4 => Ack::NotEnabled,
-            5 => Ack::Busy,
-            7 => Ack::NoGains,
-            _ => Ack::NotFaulted,
-        }
-    }
+/// The gains the law runs with, as the loop (their one owner) reports them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GainsInForce {
+    /// κ and ε, if the law has them.
+    pub gains: Option<IsmcGains>,
+    /// Version (0 = the configured ones).
+    pub version: u64,
+    /// First cycle computed with them.
+    pub effective_cycle: u64,
+}
+
+/// The loop's answer to one request.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopReply {
+    /// The request's sequence number.
+    pub seq: u64,
+    /// What the loop did.
+    pub ack: Ack,
+    /// The cycle it took effect at.
+    pub cycle: u64,
+    /// The gains in force after it.
+    pub gains: GainsInForce,
 }
 
 /// Fine buckets of `FINE_NS` up to 1000 `FINE_NS`, then coarse buckets of 100 `FINE_NS` up to
@@ -181,10 +194,10 @@ pub struct Telemetry {
     pub non_finite: AtomicU64,
     /// Stale stream setpoints.
     pub stale_setpoints: AtomicU64,
+    /// Version of the gains in force.
+    pub gains_version: AtomicU64,
     /// Trace samples dropped because the trace queue was full.
     pub trace_dropped: AtomicU64,
-    /// Gains version.
-    pub gains_version: AtomicU64,
     /// Last position, error and command (f64 bits).
     pub position_m: AtomicU64,
     /// Tracking error.
@@ -197,6 +210,10 @@ pub struct Telemetry {
     pub latency: Histogram,
     /// Compute time.
     pub compute: Histogram,
+    /// From a sample's latch to its command being written.
+    pub command_delay: Histogram,
+    /// Commands written more than a period after their sample's latch.
+    pub late_commands: AtomicU64,
     /// Lockstep only: from writing the command of an Enabled cycle to receiving the sample
     /// that answers it (the servo↔plant round trip), 10 ns resolution.
     pub round_trip: Histogram<10>,
@@ -207,22 +224,45 @@ pub struct Telemetry {
     pub loop_tid: AtomicU64,
 }
 
+impl Telemetry {
+    /// The lockstep round trip and cycle time, in one line for the log.
+    pub fn lockstep_summary(&self) -> String {
+        let us = |ns: u64| ns as f64 / 1e3;
+        let line = |d: DurationStats| {
+            format!(
+                "p50 {:.2} µs, p99 {:.2} µs, p99.9 {:.2} µs, max {:.2} µs, mean {:.3} µs",
+                us(d.p50_ns),
+                us(d.p99_ns),
+                us(d.p999_ns),
+                us(d.max_ns),
+                us(d.mean_ns)
+            )
+        };
+        let (rt, cycle) = (self.round_trip.stats(), self.lockstep_cycle.stats());
+        format!(
+            "{} enabled cycles: round trip (command written → answering sample received) {}; cycle (wake-up → wake-up) {}",
+            rt.count,
+            line(rt),
+            line(cycle)
+        )
+    }
+}
+
 /// Everything shared.
 pub struct Shared {
-    /// Requests into the loop.
+    /// Requests into the loop, with their sequence numbers.
     pub mailbox: ArrayQueue<(u64, LoopRequest)>,
-    /// Sequence number of the last request the loop handled.
-    pub ack_seq: AtomicU64,
-    /// Its [`Ack`].
-    pub ack: AtomicU32,
-    /// The cycle it took effect at.
-    pub ack_cycle: AtomicU64,
+    /// The loop's replies.
+    pub replies: ArrayQueue<LoopReply>,
     /// Telemetry.
     pub tele: Telemetry,
     /// Trace samples from the loop to the trace thread.
     pub trace: ArrayQueue<TraceSample>,
     /// Set to stop the loop (signal or shutdown request).
     pub stop: &'static AtomicBool,
+    /// The gains in force are past the κ/ε stability bound (the control plane took them
+    /// with an override).
+    pub gains_past_limit: AtomicBool,
 }
 
 impl Shared {
@@ -230,12 +270,11 @@ impl Shared {
     pub fn new(stop: &'static AtomicBool) -> Self {
         Self {
             mailbox: ArrayQueue::new(16),
-            ack_seq: AtomicU64::new(0),
-            ack: AtomicU32::new(0),
-            ack_cycle: AtomicU64::new(0),
+            replies: ArrayQueue::new(16),
             tele: Telemetry::default(),
             trace: ArrayQueue::new(TRACE_QUEUE),
             stop,
+            gains_past_limit: AtomicBool::new(false),
         }
     }
 }

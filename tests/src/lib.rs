@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use ipc_types::{EncoderSample, PROTOCOL_VERSION, TraceSample, services};
+use ipc_types::{EncoderSample, TraceSample, services};
 
 /// The directory of the release binaries (`cargo build --workspace --release`).
 pub fn bin_dir() -> PathBuf {
@@ -235,11 +235,12 @@ impl Stack {
         args.extend_from_slice(daemon_args);
         let daemon = Proc::start("servo-daemon", &args, dir.join("servo.log"));
         status(axis, Duration::from_secs(10));
-        let plant = Proc::start(
-            "plant-emulator",
-            &["--config", pcfg.to_str().unwrap()],
-            dir.join("plant.log"),
-        );
+        // A lockstep daemon needs a lockstep plant; every other clock has the plant's own.
+        let mut plant_args = vec!["--config", pcfg.to_str().unwrap()];
+        if daemon_args.contains(&"lockstep") {
+            plant_args.extend(["--clock", "lockstep"]);
+        }
+        let plant = Proc::start("plant-emulator", &plant_args, dir.join("plant.log"));
         Stack { dir, plant, daemon }
     }
 
@@ -485,20 +486,86 @@ fn recorder<T: Copy + Send + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend +
 /// Records the trace of `axis`.
 pub fn record_trace(axis: &str) -> Recorder<TraceSample> {
     recorder(axis, |n, a| {
-        services::trace_subscriber(n, a, PROTOCOL_VERSION).expect("trace subscriber")
+        ipc_types::AxisPorts::new(n, a)
+            .trace()
+            .subscriber()
+            .expect("trace subscriber")
     })
 }
 
 /// Records the encoder samples of `axis`.
 pub fn record_encoder(axis: &str) -> Recorder<EncoderSample> {
     recorder(axis, |n, a| {
-        services::encoder_subscriber(n, a, PROTOCOL_VERSION).expect("encoder subscriber")
+        ipc_types::AxisPorts::new(n, a)
+            .encoder()
+            .subscriber()
+            .expect("encoder subscriber")
     })
 }
 
 /// The newest command on the axis (None if no daemon ever created the channel).
 pub fn current_command(axis: &str) -> Option<ipc_types::ActuatorCommand> {
     let node = services::node(&format!("test-command.{axis}")).ok()?;
-    let r = services::command_reader(&node, axis, PROTOCOL_VERSION).ok()??;
+    let r = ipc_types::AxisPorts::new(&node, axis)
+        .command()
+        .reader()
+        .ok()??;
     Some(r.read())
+}
+
+/// The Python of a virtual environment with the `mcap` package: `$MCAP_PYTHON` (set by
+/// .ci/run), else one made under target/ on first use.
+pub fn mcap_python() -> PathBuf {
+    if let Some(p) = std::env::var_os("MCAP_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let venv = bin_dir().join("..").join("mcap-venv");
+    let py = venv.join("bin").join("python");
+    let ok = |py: &Path| {
+        Command::new(py)
+            .args(["-c", "import mcap, zstandard"])
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !ok(&py) {
+        let made = Command::new("python3")
+            .args(["-m", "venv", venv.to_str().unwrap()])
+            .status()
+            .expect("python3 -m venv");
+        assert!(made.success(), "python3 -m venv failed");
+        let pip = Command::new(venv.join("bin").join("pip"))
+            .args(["install", "-q", "mcap", "zstandard"])
+            .status()
+            .expect("pip");
+        assert!(pip.success(), "pip install mcap zstandard failed");
+    }
+    py
+}
+
+/// Whether two encoder samples, `a` before `b`, lie on the plant's own grid of `period_ns`:
+/// stamped exactly the cycles apart, or (one cycle apart, more than
+/// `plant_emulator::adapter::MAX_CATCH_UP_NS` late) across a stall of the plant process that
+/// it took as paused time.
+pub fn on_the_plants_grid(a: &EncoderSample, b: &EncoderSample, period_ns: u64) -> bool {
+    let dt = b.timestamp_ns - a.timestamp_ns;
+    let dc = b.cycle - a.cycle;
+    dt == dc * period_ns || (dc == 1 && dt > period_ns + 1_000_000)
+}
+
+/// The sync instants a plant-emulator latched but could not publish in time (its exit line,
+/// in `log`): the gaps its encoder stream has by design.
+pub fn plant_unpublished(log: &str) -> u64 {
+    let line = log
+        .lines()
+        .rfind(|l| l.contains("plant-emulator: stopped:"))
+        .unwrap_or_else(|| panic!("the plant did not log its exit: {log}"));
+    let before = line
+        .split(" sync instants latched but not published")
+        .next()
+        .expect("the unpublished count");
+    before
+        .rsplit(' ')
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count in {line:?}"))
 }

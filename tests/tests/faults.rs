@@ -110,10 +110,12 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
         .position(|s| s.flags & encoder_flags::NO_COMMAND != 0 && s.cycle > 1000)
         .expect("zero-force samples after the kill");
     let (last, first) = (samples[first_free - 1], samples[first_free]);
-    assert_eq!(
-        first.cycle,
-        last.cycle + 1,
-        "one period without a command, then zero force"
+    // The plant never waits: it latched every period on its own clock (an instant it could
+    // not publish in time, in a stall of its own, is a gap on the same grid).
+    assert!(first.cycle > last.cycle, "{last:?} {first:?}");
+    assert!(
+        on_the_plants_grid(&last, &first, 200_000),
+        "{last:?} {first:?}"
     );
     assert!(
         samples[first_free..]
@@ -128,17 +130,20 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
             .all(|s| (s.position_m - held).abs() < 1e-7),
         "the braked stage moved"
     );
-    let waited_ns = first.timestamp_ns - last.timestamp_ns;
-    let timeout_ns = timeout_cycles * 200_000;
-    assert!(
-        waited_ns >= timeout_ns,
-        "zero force after {waited_ns} ns, before the {timeout_ns} ns timeout"
+    // Before that, the daemon's last force stayed applied for the timeout, as on a real
+    // amplifier whose controller died.
+    let held_from = samples[..first_free]
+        .iter()
+        .rposition(|s| s.applied_force_n != last.applied_force_n)
+        .expect("forces changed during the move")
+        + 1;
+    let held_periods = first.cycle - samples[held_from].cycle;
+    assert_eq!(
+        held_periods,
+        timeout_cycles + 1,
+        "the last force was held for {held_periods} periods"
     );
-    assert!(
-        waited_ns < timeout_ns + 100_000_000,
-        "zero force only after {waited_ns} ns"
-    );
-    assert!(plant.log_text().contains("zero force"));
+    assert!(plant.log_text().contains("safe input"));
 
     // A new daemon on the same axis starts cleanly and takes over.
     let dcfg = dir.join("servo.toml");
@@ -173,6 +178,121 @@ fn second_daemon_for_an_axis_refuses_to_start() {
     assert!(err.contains("already has a running servo-daemon"), "{err}");
     // The first one is unaffected.
     assert_eq!(status(&axis, SECS(5))["state"], "disabled");
+}
+
+#[test]
+fn second_plant_for_an_axis_refuses_to_start_and_the_first_runs_on() {
+    let _rt = realtime_turn();
+    let axis = axis("second-plant");
+    let stack = start_pair(&axis, 250, wafer_plant_config(&axis, 250, ""));
+    command_ok(&axis, &["enable"]);
+    let before = status(&axis, SECS(5));
+    let mut second = Proc::start(
+        "plant-emulator",
+        &["--config", stack.dir.join("plant.toml").to_str().unwrap()],
+        stack.dir.join("plant2.log"),
+    );
+    let code = second.wait(SECS(5));
+    let err = second.log_text();
+    second.kill9();
+    assert_eq!(code, Some(1), "a second plant started: {err}");
+    assert!(
+        err.contains("already has a live publisher: another plant side"),
+        "{err}"
+    );
+    std::thread::sleep(SECS(1));
+    let after = status(&axis, SECS(5));
+    assert_eq!(after["state"], "enabled", "{after}");
+    assert_eq!(
+        after["out_of_sequence"], before["out_of_sequence"],
+        "the first plant's samples were interleaved with another's: {after}"
+    );
+    stack.stop(&axis);
+}
+
+#[test]
+fn the_stage_gets_the_safe_force_while_disabled_and_while_faulted() {
+    let _rt = realtime_turn();
+    let axis = axis("safe-force");
+    // +20 N against the stage's −20 N: a disabled stage without a brake stays at rest.
+    let daemon = ismc_daemon_config(&axis, RT, 250) + "[safe]\ncommand_n = 20.0\n";
+    let fault = "[[fault]]\nkind = \"nan\"\nfrom_cycle = 15000\ncycles = 500\n";
+    let enc = record_encoder(&axis);
+    let stack = Stack::start(&axis, &daemon, &wafer_plant_config(&axis, 250, fault), &[]);
+    std::thread::sleep(SECS(1));
+    let enabled_at = cycle_in(&command_ok(&axis, &["enable"]));
+    let st = wait_status(&axis, SECS(15), "the daemon to fault", |s| {
+        s["state"] == "faulted"
+    });
+    let faulted_at = st["fault_cycle"].as_u64().unwrap();
+    std::thread::sleep(SECS(1));
+    let samples = enc.finish();
+    stack.stop(&axis);
+
+    let first = samples
+        .iter()
+        .position(|s| s.flags & encoder_flags::NO_COMMAND == 0)
+        .expect("the plant got commands");
+    let after_first = &samples[first..];
+    let no_command = after_first
+        .iter()
+        .filter(|s| s.flags & encoder_flags::NO_COMMAND != 0)
+        .count();
+    assert_eq!(no_command, 0, "the plant went without commands");
+    // A sample reports the force in effect at its latch: that of the cycle before, or
+    // older if the command came late.
+    let in_window = |from: u64, to: u64| {
+        after_first
+            .iter()
+            .filter(move |s| s.cycle >= from && s.cycle < to)
+    };
+    let disabled: Vec<_> = in_window(samples[first].cycle + 10, enabled_at).collect();
+    let faulted: Vec<_> = in_window(faulted_at + 10, u64::MAX).collect();
+    assert!(
+        disabled.len() > 2000 && faulted.len() > 2000,
+        "{} {}",
+        disabled.len(),
+        faulted.len()
+    );
+    for s in disabled.iter().chain(&faulted) {
+        assert_eq!(
+            s.applied_force_n, 20.0,
+            "cycle {} (enabled at {enabled_at}, faulted at {faulted_at})",
+            s.cycle
+        );
+    }
+}
+
+#[test]
+fn a_stage_braked_mid_move_is_at_rest_when_the_brake_lets_go() {
+    let _rt = realtime_turn();
+    let axis = axis("brake");
+    let stack = start_pair(&axis, 250, braked(wafer_plant_config(&axis, 250, "")));
+    command_ok(&axis, &["enable"]);
+    command_ok(&axis, &["move", "--to", "0.2"]);
+    // Mid-move, near top speed (≈ 1 m/s): disable, and the brake takes the stage.
+    std::thread::sleep(Duration::from_millis(150));
+    command_ok(&axis, &["disable"]);
+    std::thread::sleep(Duration::from_millis(1500));
+    let braked_at = status(&axis, SECS(5))["position_m"].as_f64().unwrap();
+    let trace = record_trace(&axis);
+    command_ok(&axis, &["enable"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let st = status(&axis, SECS(5));
+    let samples = trace.finish();
+    stack.stop(&axis);
+    assert_eq!(st["state"], "enabled", "the stage lurched on release: {st}");
+    let moved = samples
+        .iter()
+        .filter(|s| s.state == ServoState::Enabled as u32 && s.y_m.is_finite())
+        .map(|s| (s.y_m - braked_at).abs())
+        .fold(0.0, f64::max);
+    // On release the −20 N the brake held meets a loop whose integrator starts from zero: a
+    // transient of ≈ 20 µm. A stage that kept its velocity lurched 3.7 mm and faulted.
+    assert!(
+        moved < 1e-4,
+        "the stage moved {moved} m after the brake let go (it was at rest at {braked_at} m)"
+    );
 }
 
 fn injected_fault_faults_daemon(name: &str, kind: &str, cause: &str) {

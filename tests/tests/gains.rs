@@ -130,5 +130,40 @@ fn gains_set_takes_effect_at_a_cycle_boundary_and_bad_gains_are_refused() {
         (Some(100.0), Some(0.005), Some(1))
     );
 
+    // A huge gain is refused with its whole reason, its number short.
+    let (ok, text) = tuner(
+        &axis,
+        &["gains", "set", "--kappa", "1e300", "--eps", "0.02"],
+    );
+    assert!(
+        !ok && text
+            .contains("kappa 1e300 is outside the gain envelope [0, 500]; the running gains stay"),
+        "{text}"
+    );
+
+    // Far past the κ/ε stability bound: refused, unless asked for; the status says so.
+    let far = ["gains", "set", "--kappa", "500", "--eps", "1e-4"];
+    let (ok, text) = tuner(&axis, &far);
+    assert!(!ok && text.contains("past the stability bound"), "{text}");
+    let (ok, text) = tuner(&axis, &[&far[..], &["--past-stability-limit"]].concat());
+    assert!(
+        ok && text.contains("PAST the κ/ε stability bound"),
+        "{text}"
+    );
+    wait_status(
+        &axis,
+        Duration::from_secs(5),
+        "the status to show the override",
+        |s| s["gains_past_limit"] == true,
+    );
+    let (ok, text) = tuner(&axis, &["gains", "set", "--kappa", "100", "--eps", "0.005"]);
+    assert!(ok, "{text}");
+    wait_status(
+        &axis,
+        Duration::from_secs(5),
+        "the override to clear",
+        |s| s["gains_past_limit"] == false,
+    );
+
     stack.stop(&axis);
 }

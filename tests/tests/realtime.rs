@@ -115,19 +115,28 @@ fn loop_tid(pid: u32) -> u32 {
 }
 
 #[test]
-fn loop_thread_makes_only_clock_and_ipc_syscalls() {
+fn loop_thread_following_the_plant_makes_only_clock_and_ipc_syscalls() {
+    loop_thread_makes_only_clock_and_ipc_syscalls("plant");
+}
+
+#[test]
+fn loop_thread_on_its_own_timer_makes_only_clock_and_ipc_syscalls() {
+    loop_thread_makes_only_clock_and_ipc_syscalls("timer");
+}
+
+fn loop_thread_makes_only_clock_and_ipc_syscalls(clock: &str) {
     let _rt = realtime_turn();
     let strace = std::process::Command::new("strace").arg("-V").output();
     assert!(
         strace.is_ok(),
         "strace is needed (apt-get install -y strace; .ci/run installs it)"
     );
-    let axis = axis("syscalls");
+    let axis = axis(&format!("syscalls-{clock}"));
     let stack = Stack::start(
         &axis,
         &ismc_daemon_config(&axis, "", 50),
         &wafer_plant_config(&axis, 100, ""),
-        &[],
+        &["--clock", clock],
     );
     let (dir, daemon) = (&stack.dir, &stack.daemon);
     command_ok(&axis, &["enable"]);
@@ -159,7 +168,7 @@ fn loop_thread_makes_only_clock_and_ipc_syscalls() {
             }
         }
     }
-    eprintln!("loop thread syscalls over 1 s: {calls:?}");
+    eprintln!("loop thread syscalls over 1 s ({clock} clock): {calls:?}");
     // The clock (and the kernel's restart of the sleep strace interrupted on attach).
     let allowed = ["clock_nanosleep", "restart_syscall"];
     assert!(
@@ -170,5 +179,37 @@ fn loop_thread_makes_only_clock_and_ipc_syscalls() {
         calls.get("clock_nanosleep").copied().unwrap_or(0) > 200,
         "the loop ticked: {calls:?}"
     );
+    assert_eq!(
+        status(&axis, Duration::from_secs(5))["clock"],
+        clock,
+        "the daemon ran the clock asked for"
+    );
     assert_eq!(status(&axis, Duration::from_secs(5))["state"], "enabled");
+}
+
+#[test]
+fn status_watch_prints_each_new_status_on_one_connection() {
+    let _rt = realtime_turn();
+    let axis = axis("watch");
+    let _stack = wafer_stack(&axis, RT, false);
+    let out = run(
+        "tuner-client",
+        &[
+            "--axis", &axis, "status", "--watch", "--json", "--count", "3",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let cycles: Vec<u64> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            let s: serde_json::Value = serde_json::from_str(l).expect("one JSON object a line");
+            s["cycles"].as_u64().expect("cycles")
+        })
+        .collect();
+    assert_eq!(cycles.len(), 3, "{cycles:?}");
+    assert!(cycles.windows(2).all(|w| w[0] < w[1]), "{cycles:?}");
 }

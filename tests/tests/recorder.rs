@@ -102,35 +102,6 @@ fn packed(samples: &[TraceSample]) -> Vec<u8> {
     samples.iter().flat_map(pack).collect()
 }
 
-/// The Python of a virtual environment with the `mcap` package: `$MCAP_PYTHON` (set by
-/// .ci/run), else one made under target/ on first use.
-fn mcap_python() -> PathBuf {
-    if let Some(p) = std::env::var_os("MCAP_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let venv = bin_dir().join("..").join("mcap-venv");
-    let py = venv.join("bin").join("python");
-    let ok = |py: &Path| {
-        Command::new(py)
-            .args(["-c", "import mcap, zstandard"])
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if !ok(&py) {
-        let made = Command::new("python3")
-            .args(["-m", "venv", venv.to_str().unwrap()])
-            .status()
-            .expect("python3 -m venv");
-        assert!(made.success(), "python3 -m venv failed");
-        let pip = Command::new(venv.join("bin").join("pip"))
-            .args(["install", "-q", "mcap", "zstandard"])
-            .status()
-            .expect("pip");
-        assert!(pip.success(), "pip install mcap zstandard failed");
-    }
-    py
-}
-
 #[test]
 fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_exactly() {
     let _rt = realtime_turn();
@@ -147,6 +118,7 @@ fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_e
         &["--daemon-config", dcfg.to_str().unwrap()],
     );
     let stack = wafer_stack(&axis, RT, false);
+    let plant_log = stack.dir.join("plant.log");
     let t0 = Instant::now();
     let mut to = 0.2;
     while t0.elapsed() < Duration::from_secs(60) {
@@ -185,9 +157,12 @@ fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_e
         "{}",
         info["gap_events"]
     );
+    // The plant owns the clock: a sync instant it woke too late to publish is a gap of its
+    // stream by design, and it counts them; the recording has every other sample.
+    let unpublished = plant_unpublished(&std::fs::read_to_string(&plant_log).unwrap());
     assert_eq!(
-        reported_gaps(&info, "encoder"),
-        (0, 0),
+        reported_gaps(&info, "encoder").1,
+        unpublished,
         "{}",
         info["gap_events"]
     );
@@ -196,7 +171,7 @@ fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_e
     assert!(channel_count(&info, "status") > 500);
     assert_eq!(info["metadata"]["recorder"]["axis"], axis.as_str());
     assert_eq!(info["metadata"]["daemon"]["law"], "ismc-smc");
-    assert_eq!(info["metadata"]["daemon"]["clock"], "realtime");
+    assert_eq!(info["metadata"]["daemon"]["clock"], "plant");
     assert!(
         info["metadata"]["daemon.config"]["toml"]
             .as_str()
@@ -301,9 +276,20 @@ fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid()
         std::fs::write(&p, &data).unwrap();
         let p = p.to_str().unwrap();
         let out_file = dir.join("case-out.mcap");
+        // A cut-off file is shown as far as it goes; a damaged chunk is refused in one line
+        // unless skipped (tests/tests/recording_damage.rs checks which chunk it names).
+        for args in [vec!["info", p], vec!["info", p, "--json"]] {
+            let (code, _, err) = recorder(&args);
+            let refused =
+                code == Some(1) && err.trim().lines().count() == 1 && err.contains("damaged (");
+            assert!(
+                code == Some(0) || (what.starts_with("damaged") && refused),
+                "{what}: recorder {args:?}: {err}"
+            );
+            assert!(!err.contains("panicked"), "{what}: {err}");
+        }
         for args in [
-            vec!["info", p],
-            vec!["info", p, "--json"],
+            vec!["info", p, "--json", "--skip-damaged"],
             vec!["recover", p, out_file.to_str().unwrap()],
         ] {
             let (code, _, err) = recorder(&args);
@@ -323,6 +309,7 @@ fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace(
     let live = record_trace(&axis);
     let rec = start_recorder(&axis, &dir, &file, &["--max-size", "1M"]);
     let stack = wafer_stack(&axis, RT, false);
+    let plant_log = stack.dir.join("plant.log");
     command_ok(&axis, &["move", "--to", "0.2"]);
     std::thread::sleep(Duration::from_secs(2));
     command_ok(&axis, &["gains", "set", "--kappa", "50", "--eps", "0.025"]);
@@ -342,20 +329,21 @@ fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace(
     assert!(parts.len() >= 2, "{parts:?}");
     let mut total = 0;
     let mut gaps = (0, 0);
+    let mut encoder_missing = 0;
     for p in &parts {
         let info = info_json(p);
         assert_eq!(info["complete"], true, "{}", p.display());
-        assert_eq!(
-            reported_gaps(&info, "encoder"),
-            (0, 0),
-            "{}: {info}",
-            p.display()
-        );
-        assert_eq!(info["metadata"]["daemon"]["clock"], "realtime");
+        encoder_missing += reported_gaps(&info, "encoder").1;
+        assert_eq!(info["metadata"]["daemon"]["clock"], "plant");
         let g = reported_gaps(&info, "trace");
         gaps = (gaps.0 + g.0, gaps.1 + g.1);
         total += channel_count(&info, "trace");
     }
+    // Gaps of the encoder stream: only the sync instants the plant could not publish.
+    assert_eq!(
+        encoder_missing,
+        plant_unpublished(&std::fs::read_to_string(&plant_log).unwrap())
+    );
     assert_eq!(total, live.len() as u64);
     assert_eq!(gaps, source_gaps(&live));
     // The gains change: an event where the trace's version changed, and the values the
@@ -417,12 +405,10 @@ fn garbage_input_gets_a_one_line_error_and_a_non_zero_exit() {
         x ^= x << 17;
         noise.push(x as u8);
     }
-    let magic = b"\x89MCAP0\r\n".to_vec();
-    let huge_record = [magic.clone(), vec![0x06], u64::MAX.to_le_bytes().to_vec()].concat();
     let cases: Vec<(&str, Vec<u8>)> = vec![
         ("empty", Vec::new()),
         ("text", b"hello, this is not a recording\n".to_vec()),
-        ("noise", noise.clone()),
+        ("noise", noise),
     ];
     let missing = dir.join("does-not-exist.mcap");
     let mut paths = vec![missing.clone()];
@@ -444,23 +430,7 @@ fn garbage_input_gets_a_one_line_error_and_a_non_zero_exit() {
             assert!(err.starts_with("recorder: "), "{err}");
         }
     }
-    // MCAP magic and then garbage: not a recording that holds anything, said clearly.
-    for (name, data) in [
-        ("magic-noise", [magic.clone(), noise].concat()),
-        ("magic-huge-record", huge_record),
-    ] {
-        let p = write_bytes(&dir, name, &data);
-        let p = p.to_str().unwrap();
-        let (code, out, err) = recorder(&["info", p]);
-        assert_eq!(code, Some(0), "{name}: {err}");
-        assert!(
-            out.contains("TRUNCATED") && out.contains("messages:  0"),
-            "{out}"
-        );
-        let (code, _, err) = recorder(&["--axis", &axis, "replay", p]);
-        assert_eq!(code, Some(1), "{name}: {err}");
-        assert!(err.contains("no servo stream"), "{err}");
-    }
+    // MCAP magic and then garbage: tests/tests/recording_damage.rs.
     let (code, _, err) = recorder(&[
         "--axis",
         &axis,

@@ -56,7 +56,7 @@ fn daemon_sends_ready_and_pings_the_watchdog_only_while_the_loop_advances() {
 
     let plant = Proc::start(
         "plant-emulator",
-        &["--config", pcfg.to_str().unwrap()],
+        &["--config", pcfg.to_str().unwrap(), "--clock", "lockstep"],
         dir.join("plant.log"),
     );
     let log = dir.join("servo.log");

@@ -35,7 +35,7 @@ fn tune_over_ipc_in_lockstep_lowers_the_cost_from_each_start_of_fig5() {
     let stack = wafer_stack(&axis, "", true);
     let dir = &stack.dir;
     let model = control::models::seed000();
-    let limit = control::ismc_stability::boundary_layer_gain_limit(
+    let limit = control::ismc::stability::boundary_layer_gain_limit(
         &model.plant(),
         &model.controller(),
         model.mass_kg(),

@@ -9,9 +9,9 @@ use std::ops::Range;
 
 use control::any_law::IsmcSpec;
 use control::ismc::IsmcGains;
+use control::ismc::wafer_exchange::WaferExchange;
 use control::models::StageModelFile;
-use control::wafer_exchange::WaferExchange;
-use ipc_types::TraceSample;
+use ipc_types::{TraceSample, trace_flags};
 
 /// What one experiment measured.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,8 +46,9 @@ pub trait Experiment {
 /// Why a trace does not (yet) hold an experiment.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CutError {
-    /// Samples are missing: the experiment must be run again.
-    Gap(String),
+    /// The experiment did not run as its gains alone would have it (trace samples lost, or
+    /// a command not applied as computed): it must be run again.
+    Disturbed(String),
     /// The trace is whole but not an experiment of these gains (someone else changed the
     /// gains, or the daemon left Enabled).
     Invalid(String),
@@ -58,7 +59,7 @@ pub enum CutError {
 impl std::fmt::Display for CutError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            CutError::Gap(m) | CutError::Invalid(m) => f.write_str(m),
+            CutError::Disturbed(m) | CutError::Invalid(m) => f.write_str(m),
             CutError::Incomplete(m) => f.write_str(m),
         }
     }
@@ -82,22 +83,98 @@ pub struct Shape {
     pub target_m: f64,
     /// Samples in the performance window.
     pub window_len: usize,
+    /// The loop's sample time, s.
+    pub period_s: f64,
+    /// A command written later than this after its sample's latch missed its period: the
+    /// plant held the one before (`None` in lockstep, where the plant waits for it).
+    pub late_after_ns: Option<u64>,
+    /// The force impulse, N·s, that commands not applied as computed may leave the plant
+    /// with: 0.01 % of the move's momentum, m·v.
+    pub force_error_limit_ns: f64,
 }
 
 impl Shape {
-    /// The shape of `exp` on a loop of sample time `period_s`.
-    pub fn of(exp: &WaferExchange, period_s: f64) -> Self {
+    /// The shape of `exp` on a loop of sample time `period_s` driving a stage of `mass_kg`;
+    /// `plant_waits` in lockstep.
+    pub fn of(exp: &WaferExchange, period_s: f64, plant_waits: bool, mass_kg: f64) -> Self {
         Self {
             target_m: exp.distance_m,
             window_len: exp.window_samples(period_s),
+            period_s,
+            late_after_ns: (!plant_waits).then(|| (period_s * 1e9).round() as u64),
+            force_error_limit_ns: 1e-4 * mass_kg * exp.limits.velocity_mps,
         }
+    }
+}
+
+/// The validity rule of an experiment, beside sequence, gains version and state: the force
+/// the plant felt against the one the law computed. A cycle the loop missed, or whose
+/// command came later than its period, left the plant on the command before for a period;
+/// the impulse of that difference is what the gains did not cause. The experiment counts
+/// while the summed impulse stays within `Shape::force_error_limit_ns`, 0.01 % of the move's
+/// momentum: at rest a miss costs a few µN·s (the held command differs by the noise), in a
+/// jerk phase m·j·T² (5.5 mN·s for the wafer stage at 5 kHz), so the VM's frequent short
+/// misses pass and two in the jerk phases do; a held command through a host stall during
+/// the move (the 37 cycles that cost 5× the clean J: some N·s) does not.
+struct ForceError {
+    limit_ns: f64,
+    period_s: f64,
+    late_after_ns: Option<u64>,
+    /// The command the plant felt last cycle.
+    applied: Option<f64>,
+    sum_ns: f64,
+}
+
+impl ForceError {
+    fn new(shape: &Shape) -> Self {
+        Self {
+            limit_ns: shape.force_error_limit_ns,
+            period_s: shape.period_s,
+            late_after_ns: shape.late_after_ns,
+            applied: None,
+            sum_ns: 0.0,
+        }
+    }
+
+    /// Adds cycle `s`; why the experiment no longer counts, if it does not.
+    fn add(&mut self, s: &TraceSample) -> Result<(), String> {
+        let computed = s.u_ff_n + s.u_fb_n + s.u_sw_n;
+        let late = self
+            .late_after_ns
+            .is_some_and(|l| u64::from(s.command_delay_ns) > l);
+        let error_n = if s.flags & trace_flags::BAD_SAMPLE != 0 {
+            return Err(format!(
+                "cycle {}: no good sample; the command was held",
+                s.cycle
+            ));
+        } else if s.flags & trace_flags::MISSED != 0 {
+            // Traced with the command the plant held.
+            (computed - s.u_n).abs()
+        } else if late {
+            self.applied.map_or(0.0, |held| (computed - held).abs())
+        } else {
+            0.0
+        };
+        self.applied = Some(s.u_n);
+        self.sum_ns += error_n * self.period_s;
+        if self.sum_ns > self.limit_ns {
+            return Err(format!(
+                "cycle {}: commands not applied as computed (missed or late) left the plant with {:.2} mN·s the law did not command, past the {:.2} mN·s allowed (0.01 % of the move's momentum)",
+                s.cycle,
+                self.sum_ns * 1e3,
+                self.limit_ns * 1e3
+            ));
+        }
+        Ok(())
     }
 }
 
 /// Cuts one experiment out of the trace: `samples` start at the first sample of the gains
 /// `version`, one per cycle; the experiment is the first move that starts after that (it
 /// must end at the shape's target), and its window the `window_len` samples from the first
-/// one at rest at the move's end.
+/// one at rest at the move's end. It counts only if every cycle from the first to the end
+/// of the window is there, of `version`, Enabled, and the commands the plant did not get as
+/// computed stay within the shape's force error ([`ForceError`]).
 pub fn cut(
     samples: &[TraceSample],
     gains: IsmcGains,
@@ -111,10 +188,11 @@ pub fn cut(
     let idle_profile = first.profile_start_cycle;
     // Where the move starts (its profile's start cycle appears), has moved, and is at rest.
     let (mut started, mut moved, mut end) = (false, false, None);
+    let mut force_error = ForceError::new(&shape);
     for (i, s) in samples.iter().enumerate() {
         if s.cycle != first.cycle + i as u64 {
-            return Err(CutError::Gap(format!(
-                "trace gap: cycle {} follows {}",
+            return Err(CutError::Disturbed(format!(
+                "trace samples lost: cycle {} follows {}",
                 s.cycle,
                 first.cycle + i as u64 - 1
             )));
@@ -131,6 +209,7 @@ pub fn cut(
                 s.cycle
             )));
         }
+        force_error.add(s).map_err(CutError::Disturbed)?;
         let at_rest = s.v_mps == 0.0 && s.a_mps2 == 0.0;
         started |= s.profile_start_cycle != idle_profile;
         moved |= started && !at_rest;
@@ -187,10 +266,10 @@ impl LawKnowledge {
     }
 
     /// The κ/ε above which the loop inside the boundary layer is unstable (chatters), from
-    /// the models (`control::ismc_stability`); `None` if no boundary-layer gain is stable.
+    /// the models (`control::ismc::stability`); `None` if no boundary-layer gain is stable.
     pub fn kappa_over_eps_limit(&self) -> Result<Option<f64>, String> {
         let m = &self.model;
-        Ok(control::ismc_stability::boundary_layer_gain_limit(
+        Ok(control::ismc::stability::boundary_layer_gain_limit(
             &m.plant(),
             &m.controller(),
             m.mass_kg(),
@@ -204,36 +283,19 @@ impl LawKnowledge {
     /// From the text of a servo-daemon config (its `[law]` and `[model]`); `dir` resolves
     /// a relative model file.
     pub fn from_daemon_config(text: &str, dir: &std::path::Path) -> Result<Self, String> {
-        #[derive(serde::Deserialize)]
-        struct Model {
-            file: Option<std::path::PathBuf>,
-        }
-        #[derive(serde::Deserialize)]
-        struct Daemon {
-            law: control::any_law::LawSpec,
-            model: Option<Model>,
-        }
-        let d: Daemon = toml::from_str(text).map_err(|e| format!("daemon config: {e}"))?;
-        let control::any_law::LawSpec::Ismc(spec) = d.law else {
-            return Err(format!(
+        let cfg =
+            servo_daemon::config::parse(text, "daemon config", dir).map_err(|e| e.to_string())?;
+        match (cfg.file.law, cfg.model) {
+            (control::any_law::LawSpec::Ismc(spec), Some(model)) => Ok(Self { model, spec }),
+            (law, _) => Err(format!(
                 "the daemon runs {}: only ISMC has gains to tune",
-                d.law.name()
-            ));
-        };
-        let model = match d.model.and_then(|m| m.file) {
-            Some(f) => {
-                let p = dir.join(f);
-                let text = std::fs::read_to_string(&p)
-                    .map_err(|e| format!("model file {}: {e}", p.display()))?;
-                StageModelFile::from_json(&text).map_err(|e| e.to_string())?
-            }
-            None => control::models::seed000(),
-        };
-        Ok(Self { model, spec })
+                law.name()
+            )),
+        }
     }
 }
 
-/// The experiment in the in-process simulation (`control::wafer_exchange`): the same move,
+/// The experiment in the in-process simulation (`control::ismc::wafer_exchange`): the same move,
 /// disturbance and noise as the plant emulator's wafer-stage config.
 pub struct Simulated {
     /// The model and law.
@@ -245,8 +307,8 @@ pub struct Simulated {
 impl Experiment for Simulated {
     fn run(&mut self, gains: IsmcGains) -> Result<Measured, String> {
         let spec = IsmcSpec {
-            kappa: gains.kappa,
-            eps: gains.eps,
+            kappa: gains.kappa(),
+            eps: gains.eps(),
             ..self.knowledge.spec
         };
         let mut law = spec
@@ -278,8 +340,8 @@ mod tests {
         let run = exp.run(
             &sim.knowledge.model,
             &mut IsmcSpec {
-                kappa: gains.kappa,
-                eps: gains.eps,
+                kappa: gains.kappa(),
+                eps: gains.eps(),
                 ..sim.knowledge.spec
             }
             .build(&sim.knowledge.model)
@@ -305,6 +367,8 @@ mod tests {
                 profile_start_cycle: if (k as u64) < start { 40 } else { 1000 + start },
                 state: ipc_types::ServoState::Enabled as u32,
                 flags: 0,
+                wake_ns: 0,
+                command_delay_ns: 0,
             })
             .collect();
         (m, samples)
@@ -315,7 +379,7 @@ mod tests {
         let exp = WaferExchange::default();
         let gains = IsmcGains::new(100.0, 0.005).unwrap();
         let (sim, samples) = traced(&exp, gains);
-        let cut = cut(&samples, gains, 7, Shape::of(&exp, 2e-4)).unwrap();
+        let cut = cut(&samples, gains, 7, Shape::of(&exp, 2e-4, false, 40.0)).unwrap();
         assert_eq!(cut.window, sim.window);
         assert_eq!(cut.sigma, sim.sigma);
         assert_eq!(cut.window_error(), sim.window_error());
@@ -327,10 +391,13 @@ mod tests {
         let exp = WaferExchange::default();
         let gains = IsmcGains::new(100.0, 0.005).unwrap();
         let (_, samples) = traced(&exp, gains);
-        let n = Shape::of(&exp, 2e-4);
+        let n = Shape::of(&exp, 2e-4, false, 40.0);
         let mut gap = samples.clone();
         gap.remove(3000);
-        assert!(matches!(cut(&gap, gains, 7, n), Err(CutError::Gap(_))));
+        assert!(matches!(
+            cut(&gap, gains, 7, n),
+            Err(CutError::Disturbed(_))
+        ));
         let mut foreign = samples.clone();
         foreign[3000].gains_version = 8;
         assert!(matches!(
@@ -355,5 +422,59 @@ mod tests {
                 "no move started after the gains took effect"
             ))
         );
+    }
+
+    #[test]
+    fn commands_not_applied_as_computed_count_by_the_force_they_left_the_plant_with() {
+        let exp = WaferExchange::default();
+        let gains = IsmcGains::new(100.0, 0.005).unwrap();
+        let (_, samples) = traced(&exp, gains);
+        let n = Shape::of(&exp, 2e-4, false, 40.0);
+        // 1e-4 · m·v = 1e-4 · 40 kg · 1 m/s = 4 mN·s.
+        assert!((n.force_error_limit_ns - 4e-3).abs() < 1e-12);
+        let held = |s: &mut TraceSample, u: f64| {
+            s.flags |= trace_flags::MISSED;
+            s.u_n = u;
+        };
+        // Missed at rest (the integrator settled on f_d): the held command differs by the
+        // noise; any number of them pass.
+        let mut rest = samples.clone();
+        for i in (1500..2300).step_by(40) {
+            let u = rest[i - 1].u_n;
+            held(&mut rest[i], u);
+        }
+        let r = cut(&rest, gains, 7, n);
+        assert!(r.is_ok(), "{r:?}");
+        // Held 30 N off through a stall of 5 cycles: 30 mN·s, the experiment does not count.
+        let mut stall = samples.clone();
+        for s in &mut stall[100..105] {
+            let u = s.u_n + 30.0;
+            held(s, u);
+        }
+        let e = cut(&stall, gains, 7, n).unwrap_err();
+        assert!(
+            matches!(&e, CutError::Disturbed(m) if m.starts_with("cycle 1100: commands not applied")),
+            "{e}"
+        );
+        // A late command: the plant felt the one before for the period.
+        let mut late = samples.clone();
+        late[10].command_delay_ns = 200_001;
+        late[10].u_ff_n += 30.0;
+        late[10].u_n += 30.0;
+        assert!(matches!(
+            cut(&late, gains, 7, n),
+            Err(CutError::Disturbed(_))
+        ));
+        // In lockstep the plant waits for its command: none is late; on time is on time.
+        assert!(cut(&late, gains, 7, Shape::of(&exp, 2e-4, true, 40.0)).is_ok());
+        late[10].command_delay_ns = 200_000;
+        assert!(cut(&late, gains, 7, n).is_ok());
+        // A bad sample held the command where the law's output is unknown.
+        let mut bad = samples.clone();
+        bad[10].flags |= trace_flags::BAD_SAMPLE;
+        assert!(matches!(
+            cut(&bad, gains, 7, n),
+            Err(CutError::Disturbed(_))
+        ));
     }
 }

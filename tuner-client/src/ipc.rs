@@ -7,8 +7,8 @@ use iceoryx2::port::client::Client;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, ZeroCopySend, ipc};
 use ipc_types::{
-    ControlReply, ControlRequest, GainsReply, GainsRequest, PROTOCOL_VERSION, RequestKind,
-    StatusSample, TraceSample, get_str, put_str, services,
+    ControlReply, ControlRequest, GainsReply, GainsRequest, RequestKind, StatusSample, TraceSample,
+    get_str, put_str, services,
 };
 
 /// How long a request may wait for its reply.
@@ -23,12 +23,18 @@ pub struct Axis {
 }
 
 impl Axis {
+    fn ports(&self) -> ipc_types::AxisPorts<'_> {
+        ipc_types::AxisPorts::new(&self.node, &self.name)
+    }
+
     /// Connects to the daemon of `name`; a clear error if none serves it.
     pub fn connect(name: &str) -> Result<Self, String> {
         ipc_types::validate_axis(name).map_err(|e| format!("--axis: {e}"))?;
         let node = services::node(&format!("tuner-client.{name}")).map_err(|e| e.to_string())?;
-        let control =
-            services::control_client(&node, name, PROTOCOL_VERSION).map_err(|e| e.to_string())?;
+        let control = ipc_types::AxisPorts::new(&node, name)
+            .control()
+            .client()
+            .map_err(|e| e.to_string())?;
         Ok(Self {
             name: name.to_string(),
             node,
@@ -47,7 +53,7 @@ impl Axis {
         pump: &mut dyn FnMut() -> Result<(), String>,
     ) -> Result<(String, u64), String> {
         let mut req = ControlRequest::new(kind);
-        req.timestamp_ns = ipc_types::monotonic_ns();
+        req.timestamp_ns = servo_rt::now_ns();
         req.target_m = target_m;
         if let Some(p) = profile {
             if p.len() > 31 {
@@ -56,7 +62,7 @@ impl Axis {
             put_str(&mut req.profile, p);
         }
         let r = call(&self.control, req, &self.name, pump)?;
-        let msg = get_str(&r.message).to_string();
+        let msg = reason(&r.message);
         if r.accepted == 1 {
             Ok((msg, r.start_cycle))
         } else {
@@ -70,23 +76,60 @@ impl Axis {
         req: GainsRequest,
         pump: &mut dyn FnMut() -> Result<(), String>,
     ) -> Result<GainsReply, String> {
-        let client = services::gains_client(&self.node, &self.name, PROTOCOL_VERSION)
-            .map_err(|e| e.to_string())?;
+        let client = self.ports().gains().client().map_err(|e| e.to_string())?;
         let r = call(&client, req, &self.name, pump)?;
         if r.accepted == 1 {
             Ok(r)
         } else {
-            Err(get_str(&r.message).to_string())
+            Err(reason(&r.message))
         }
     }
 
-    /// The next status sample (published at ≈ 10 Hz).
+    /// The newest status sample (published at ≈ 10 Hz: up to 0.1 s old).
     pub fn status(&self) -> Result<StatusSample, String> {
-        let sub = services::status_subscriber(&self.node, &self.name, PROTOCOL_VERSION)
-            .map_err(|e| e.to_string())?;
+        self.status_since(0)
+    }
+
+    /// The first status sample taken after this call: for a decision on the state, which a
+    /// request just before may have changed.
+    pub fn status_now(&self) -> Result<StatusSample, String> {
+        self.status_since(servo_rt::now_ns())
+    }
+
+    /// Calls `each` with every new status sample until it returns false, on one
+    /// subscriber: a client that watches costs the daemon nothing per sample.
+    pub fn watch_status(&self, mut each: impl FnMut(&StatusSample) -> bool) -> Result<(), String> {
+        let sub = self.status_subscriber()?;
+        let mut since = 0;
+        loop {
+            let s = self.next_status(&sub, since)?;
+            if !each(&s) {
+                return Ok(());
+            }
+            since = s.timestamp_ns + 1;
+        }
+    }
+
+    fn status_since(&self, t_ns: u64) -> Result<StatusSample, String> {
+        self.next_status(&self.status_subscriber()?, t_ns)
+    }
+
+    fn status_subscriber(&self) -> Result<Subscriber<ipc::Service, StatusSample, ()>, String> {
+        self.ports()
+            .status()
+            .subscriber()
+            .map_err(|e| e.to_string())
+    }
+
+    /// The first status sample on `sub` taken at or after `t_ns`.
+    fn next_status(
+        &self,
+        sub: &Subscriber<ipc::Service, StatusSample, ()>,
+        t_ns: u64,
+    ) -> Result<StatusSample, String> {
         let t0 = Instant::now();
         loop {
-            if let Some(s) = services::newest(&sub) {
+            if let Some(s) = services::newest(sub).filter(|s| s.timestamp_ns >= t_ns) {
                 return Ok(s);
             }
             if t0.elapsed() > Duration::from_secs(3) {
@@ -101,8 +144,7 @@ impl Axis {
 
     /// A subscriber to the trace stream.
     pub fn trace(&self) -> Result<Subscriber<ipc::Service, TraceSample, ()>, String> {
-        services::trace_subscriber(&self.node, &self.name, PROTOCOL_VERSION)
-            .map_err(|e| e.to_string())
+        self.ports().trace().subscriber().map_err(|e| e.to_string())
     }
 }
 
@@ -140,5 +182,15 @@ where
         }
         pump()?;
         std::thread::sleep(Duration::from_micros(200));
+    }
+}
+
+/// The daemon's message, and where the rest is if the reply had to cut it.
+pub fn reason(field: &[u8]) -> String {
+    let msg = get_str(field);
+    if msg.ends_with(ipc_types::CUT) {
+        format!("{msg} (cut: the daemon's log has it whole)")
+    } else {
+        msg.to_string()
     }
 }

@@ -5,7 +5,7 @@
 use std::time::{Duration, Instant};
 
 use control::ismc::IsmcGains;
-use control::wafer_exchange::WaferExchange;
+use control::ismc::wafer_exchange::WaferExchange;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use ipc_types::{GainsRequest, RequestKind, TraceSample};
@@ -13,9 +13,11 @@ use ipc_types::{GainsRequest, RequestKind, TraceSample};
 use crate::experiment::{CutError, Experiment, Measured, Shape, cut};
 use crate::ipc::Axis;
 
-/// Runs of one experiment that lost trace samples before it gives up (a lost run costs
-/// little: in lockstep, tens of milliseconds).
-const ATTEMPTS: usize = 5;
+/// Runs of one experiment that were disturbed (trace samples lost, commands not applied as
+/// computed) before it gives up: a host that stalls a few times a minute disturbs one run
+/// in several (a run lasts about a second), one that disturbs this many in a row cannot
+/// tune.
+const ATTEMPTS: usize = 10;
 
 /// Longest wait for the trace to reach a point of the experiment.
 const PROGRESS_TIMEOUT: Duration = Duration::from_secs(30);
@@ -27,6 +29,9 @@ const TRACE_PRIORITY: u8 = 10;
 
 /// Settling at rest after the move back, before the next gains: s.
 const SETTLE_S: f64 = 0.3;
+
+/// How long a request refused for want of a good sample is asked again, and how often.
+const RETRY: (Duration, Duration) = (Duration::from_secs(1), Duration::from_millis(10));
 
 /// The trace as the tuner takes it: drained whenever the tuner waits (in lockstep the
 /// daemon runs far faster than real time), kept while an experiment is collected.
@@ -42,7 +47,7 @@ struct Tap {
     from: u64,
     /// The cycle the next kept sample must have.
     next: Option<u64>,
-    /// A gap seen while collecting.
+    /// Trace samples lost while collecting.
     lost: Option<String>,
 }
 
@@ -123,8 +128,8 @@ impl Tap {
 
 /// Why one run of the experiment failed.
 enum Failed {
-    /// Trace samples were lost: run it again.
-    Lost(String),
+    /// It was disturbed: run it again.
+    Disturbed(String),
     /// It cannot succeed.
     Fatal(String),
 }
@@ -136,17 +141,18 @@ pub struct Live {
     exp: WaferExchange,
     profile: Option<String>,
     period_s: f64,
+    shape: Shape,
     /// The start cycle of the experiment's move until its window is taken.
     moving: Option<u64>,
     /// Disable and enable the loop before each experiment.
     reset_law: bool,
-    /// Experiments run again because trace samples were lost.
+    /// Experiments run again because they were disturbed.
     pub repeats: usize,
 }
 
 impl Live {
-    /// On `axis`, whose daemon runs at `rate_hz`; the move is `exp`'s distance with the
-    /// daemon's profile `profile` (its `default` if none). Moves the stage to 0 and lets it
+    /// On `axis`, whose daemon runs at `rate_hz`, with the experiment's `shape`; the move
+    /// is `exp`'s distance with the daemon's profile `profile` (its `default` if none). Moves the stage to 0 and lets it
     /// settle, so that every experiment starts at rest. With `reset_law`, each experiment
     /// starts with a disable and an enable, which reset the law's state: then every one
     /// starts where the simulation does, and J does not depend on the history of the gains
@@ -155,6 +161,7 @@ impl Live {
     pub fn new(
         axis: Axis,
         rate_hz: f64,
+        shape: Shape,
         exp: WaferExchange,
         profile: Option<String>,
         reset_law: bool,
@@ -175,6 +182,7 @@ impl Live {
             exp,
             profile,
             period_s: 1.0 / rate_hz,
+            shape,
             moving: None,
             reset_law,
             repeats: 0,
@@ -220,6 +228,22 @@ impl Live {
             })
     }
 
+    /// A state request, answered while the trace is drained. An enable that finds no good
+    /// sample (the host stalled at that cycle) is asked again, for up to a second.
+    fn request(&mut self, kind: RequestKind) -> Result<(), String> {
+        let t0 = Instant::now();
+        loop {
+            let tap = &mut self.tap;
+            match self.axis.command(kind, 0.0, None, &mut || tap.pump()) {
+                Ok(_) => return Ok(()),
+                Err(e) if e.contains("no good encoder sample") && t0.elapsed() < RETRY.0 => {
+                    std::thread::sleep(RETRY.1);
+                }
+                Err(e) => return Err(format!("{kind:?} refused: {e}")),
+            }
+        }
+    }
+
     /// One run, collecting from before the gains request so that no sample of the cycle
     /// they take effect can slip by.
     fn attempt(&mut self, gains: IsmcGains) -> Result<Measured, Failed> {
@@ -233,22 +257,20 @@ impl Live {
     fn collect(&mut self, gains: IsmcGains) -> Result<Measured, Failed> {
         if self.reset_law {
             for kind in [RequestKind::Disable, RequestKind::Enable] {
-                let tap = &mut self.tap;
-                self.axis
-                    .command(kind, 0.0, None, &mut || tap.pump())
-                    .map_err(|e| Failed::Fatal(format!("{kind:?} refused: {e}")))?;
+                self.request(kind).map_err(Failed::Fatal)?;
             }
         }
         let tap = &mut self.tap;
         let reply = self
             .axis
-            .gains(GainsRequest::set(gains.kappa, gains.eps), &mut || {
+            .gains(GainsRequest::set(gains.kappa(), gains.eps()), &mut || {
                 tap.pump()
             })
             .map_err(|e| {
                 Failed::Fatal(format!(
                     "gains κ = {}, ε = {} refused: {e}",
-                    gains.kappa, gains.eps
+                    gains.kappa(),
+                    gains.eps()
                 ))
             })?;
         let c = reply.effective_cycle;
@@ -261,21 +283,34 @@ impl Live {
             .start_move(self.exp.distance_m)
             .map_err(|e| Failed::Fatal(format!("move refused: {e}")))?;
         self.moving = Some(start);
-        let shape = Shape::of(&self.exp, self.period_s);
+        let window = self.shape.window_len as u64;
         let t0 = Instant::now();
         loop {
             self.tap.pump().map_err(Failed::Fatal)?;
             if let Some(lost) = self.tap.lost.take() {
-                return Err(Failed::Lost(lost));
+                return Err(Failed::Disturbed(lost));
             }
-            match cut(&self.tap.buf, gains, reply.version, shape) {
+            // The window is at rest after the move: cutting (a scan of the whole trace) waits
+            // until the newest sample could end it.
+            let ready = self
+                .tap
+                .last
+                .is_some_and(|s| s.cycle >= start + window && s.v_mps == 0.0 && s.a_mps2 == 0.0);
+            let result = if ready {
+                cut(&self.tap.buf, gains, reply.version, self.shape)
+            } else {
+                Err(CutError::Incomplete(
+                    "the move did not end within the trace",
+                ))
+            };
+            match result {
                 Ok(m) => {
                     self.tap.collecting = false;
                     self.moving = None;
                     self.move_and_settle(0.0).map_err(Failed::Fatal)?;
                     return Ok(m);
                 }
-                Err(CutError::Gap(m)) => return Err(Failed::Lost(m)),
+                Err(CutError::Disturbed(m)) => return Err(Failed::Disturbed(m)),
                 Err(CutError::Invalid(m)) => return Err(Failed::Fatal(m)),
                 Err(CutError::Incomplete(m)) if t0.elapsed() > PROGRESS_TIMEOUT => {
                     return Err(Failed::Fatal(format!(
@@ -297,17 +332,17 @@ impl Experiment for Live {
             match self.attempt(gains) {
                 Ok(m) => return Ok(m),
                 Err(Failed::Fatal(e)) => return Err(e),
-                Err(Failed::Lost(lost)) => {
-                    eprintln!("tuner-client: repeating the experiment: {lost}");
+                Err(Failed::Disturbed(d)) => {
+                    eprintln!("tuner-client: repeating the experiment: {d}");
                     self.repeats += 1;
-                    why = lost;
+                    why = d;
                     // The stage may be anywhere in the move: back to the start first.
                     self.move_and_settle(0.0)?;
                 }
             }
         }
         Err(format!(
-            "trace samples lost in {ATTEMPTS} runs in a row (last: {why}); is the machine overloaded?"
+            "{ATTEMPTS} runs in a row disturbed (last: {why}); is the machine overloaded? (`tuner-client status` counts missed samples and late commands)"
         ))
     }
 }

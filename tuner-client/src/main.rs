@@ -15,12 +15,12 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
+use control::ismc::wafer_exchange::WaferExchange;
 use control::ismc::{IsmcGains, IsmcMode};
-use control::wafer_exchange::WaferExchange;
 use indicatif::{ProgressBar, ProgressStyle};
-use ipc_types::{GainsRequest, RequestKind, ServoState, get_str};
+use ipc_types::{GainsRequest, LawKind, LawMode, RequestKind, ServoState};
 
-use experiment::{Experiment, LawKnowledge, Simulated};
+use experiment::{Experiment, LawKnowledge, Shape, Simulated};
 use ipc::{Axis, idle};
 
 /// Shows the status of a servo axis, sends it control-plane commands and tunes its gains.
@@ -38,9 +38,16 @@ struct Cli {
 enum Command {
     /// Print the daemon's status.
     Status {
-        /// As one JSON object.
+        /// As one JSON object (with --watch: one per line).
         #[arg(long)]
         json: bool,
+        /// Keep printing each new status (≈ 10 Hz) on one connection, until Ctrl-C or
+        /// --count: for a dashboard or a script that polls, at no cost to the axis.
+        #[arg(long)]
+        watch: bool,
+        /// With --watch: stop after this many.
+        #[arg(long, requires = "watch")]
+        count: Option<u64>,
     },
     /// Disabled -> Enabled.
     Enable,
@@ -122,6 +129,9 @@ enum Command {
         /// Print the iterations as one JSON object.
         #[arg(long)]
         json: bool,
+        /// Tune from a recording with damaged chunks without them (else it is an error).
+        #[arg(long)]
+        skip_damaged: bool,
     },
 }
 
@@ -162,6 +172,10 @@ enum GainsCommand {
         /// ε, m/s.
         #[arg(long, allow_negative_numbers = true)]
         eps: f64,
+        /// Take them even past the κ/ε stability bound of the daemon's envelope (the loop
+        /// will chatter; the status says so while they are in force).
+        #[arg(long)]
+        past_stability_limit: bool,
     },
 }
 
@@ -178,8 +192,16 @@ fn main() -> ExitCode {
 
 fn run(cli: &Cli) -> Result<(), String> {
     let (kind, target, profile) = match &cli.command {
-        Command::Status { json } => {
+        Command::Status { json, watch, count } => {
             let axis = Axis::connect(&cli.axis)?;
+            if *watch {
+                let mut left = count.unwrap_or(u64::MAX);
+                return axis.watch_status(|s| {
+                    status::print(&cli.axis, s, *json);
+                    left -= 1;
+                    left > 0
+                });
+            }
             status::print(&cli.axis, &axis.status()?, *json);
             return Ok(());
         }
@@ -223,9 +245,16 @@ fn run(cli: &Cli) -> Result<(), String> {
             beta,
             daemon_config,
             json,
+            skip_damaged,
         } => {
             let knowledge = daemon_config.as_deref().map(knowledge_from).transpose()?;
-            let rows = offline::offline(files, knowledge, &WaferExchange::default(), *beta)?;
+            let rows = offline::offline(
+                files,
+                knowledge,
+                &WaferExchange::default(),
+                *beta,
+                *skip_damaged,
+            )?;
             if *json {
                 println!("{}", serde_json::json!({ "iterations": rows }));
             } else {
@@ -242,7 +271,18 @@ fn run(cli: &Cli) -> Result<(), String> {
 fn gains(axis: &Axis, op: &GainsCommand) -> Result<(), String> {
     let req = match op {
         GainsCommand::Get { .. } => GainsRequest::get(),
-        GainsCommand::Set { kappa, eps } => GainsRequest::set(*kappa, *eps),
+        GainsCommand::Set {
+            kappa,
+            eps,
+            past_stability_limit,
+        } => GainsRequest {
+            flags: if *past_stability_limit {
+                ipc_types::gains_flags::PAST_STABILITY_LIMIT
+            } else {
+                0
+            },
+            ..GainsRequest::set(*kappa, *eps)
+        },
     };
     let r = axis.gains(req, &mut idle)?;
     let name = &axis.name;
@@ -255,7 +295,7 @@ fn gains(axis: &Axis, op: &GainsCommand) -> Result<(), String> {
             "axis {name}: kappa {} N  eps {} m/s  version {}  since cycle {}",
             r.kappa, r.eps, r.version, r.effective_cycle
         ),
-        GainsCommand::Set { .. } => println!("gains v{}: {}", r.version, get_str(&r.message)),
+        GainsCommand::Set { .. } => println!("gains v{}: {}", r.version, ipc::reason(&r.message)),
     }
     Ok(())
 }
@@ -285,34 +325,39 @@ fn experiments(
         return Ok((Box::new(sim), knowledge, "simulation".into()));
     }
     let axis = Axis::connect(axis)?;
-    let st = axis.status()?;
-    let law = get_str(&st.law).to_string();
+    let st = axis.status_now()?;
     // The mode is the daemon's, whatever the config file given says.
-    let mode = law
-        .strip_prefix("ismc-")
-        .and_then(|m| serde_json::from_value::<IsmcMode>(serde_json::json!(m)).ok())
-        .ok_or_else(|| {
-            format!(
-                "axis {}: the daemon runs {law}: only ISMC has gains to tune",
-                axis.name
-            )
-        })?;
+    let mode = match st.law().map_err(|e| format!("axis {}: {e}", axis.name))? {
+        (LawKind::Ismc, LawMode::Pd) => IsmcMode::Pd,
+        (LawKind::Ismc, LawMode::Pid) => IsmcMode::Pid,
+        (LawKind::Ismc, LawMode::Smc) => IsmcMode::Smc,
+        _ => {
+            return Err(format!(
+                "axis {}: the daemon runs {}: only ISMC has gains to tune",
+                axis.name,
+                st.law_name()
+            ));
+        }
+    };
     knowledge.spec.mode = mode;
-    if ServoState::from_u32(st.state) != ServoState::Enabled {
+    if st.state != ServoState::Enabled as u32 {
         return Err(format!(
             "axis {} is {}: enable it first (tuner-client enable)",
             axis.name,
-            ServoState::from_u32(st.state).name()
+            ServoState::name_of(st.state)
         ));
     }
-    let clock = if st.clock == 1 {
-        "lockstep"
-    } else {
-        "realtime"
-    };
+    let clock = ipc_types::ClockKind::name_of(st.clock);
+    let shape = Shape::of(
+        &exp,
+        1.0 / st.rate_hz,
+        st.clock == ipc_types::ClockKind::Lockstep as u32,
+        knowledge.model.mass_kg(),
+    );
     let live = live::Live::new(
         axis,
         st.rate_hz,
+        shape,
         exp,
         setup.profile.clone(),
         setup.reset_law,
@@ -352,7 +397,9 @@ fn tune(
         |r| {
             pb.set_message(format!(
                 "κ {:.2} ε {:.5} J {:.4e}",
-                r.it.tried.kappa, r.it.tried.eps, r.it.cost
+                r.it.tried.kappa(),
+                r.it.tried.eps(),
+                r.it.cost
             ));
             pb.inc(1);
         },
@@ -363,7 +410,7 @@ fn tune(
         None
     } else {
         let b = best.it.tried;
-        Some(Axis::connect(axis_name)?.gains(GainsRequest::set(b.kappa, b.eps), &mut idle)?)
+        Some(Axis::connect(axis_name)?.gains(GainsRequest::set(b.kappa(), b.eps()), &mut idle)?)
     };
     if json {
         println!(
@@ -373,7 +420,7 @@ fn tune(
                 "experiments": where_,
                 "config": cfg,
                 "iterations": rows,
-                "best": {"kappa": best.it.tried.kappa, "eps": best.it.tried.eps, "cost": best.it.cost},
+                "best": {"kappa": best.it.tried.kappa(), "eps": best.it.tried.eps(), "cost": best.it.cost},
                 "left_in_force_version": left.map(|r| r.version),
             })
         );

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use control::ismc::IsmcGains;
-use control::wafer_exchange::WaferExchange;
+use control::ismc::wafer_exchange::WaferExchange;
 use ipc_types::TraceSample;
 use recorder::codec::{Sample, Stream};
 use recorder::read::{End, Item, load, scan};
@@ -19,16 +19,21 @@ struct Recording {
     trace: Vec<TraceSample>,
     gains: BTreeMap<u64, IsmcGains>,
     rate_hz: Option<f64>,
+    /// The daemon's clock (recordings before protocol 4 have none: not lockstep).
+    clock: Option<String>,
     law: Option<String>,
     daemon_config: Option<(String, String)>,
 }
 
-fn read(path: &Path) -> Result<Recording, String> {
+/// Reads the tuner's streams of `path`. A damaged chunk is an error unless `skip_damaged`
+/// (the experiments across the hole then fail their gap check and are skipped).
+fn read(path: &Path, skip_damaged: bool) -> Result<Recording, String> {
     let buf = load(path)?;
     let mut rec = Recording {
         trace: Vec::new(),
         gains: BTreeMap::new(),
         rate_hz: None,
+        clock: None,
         law: None,
         daemon_config: None,
     };
@@ -40,20 +45,18 @@ fn read(path: &Path) -> Result<Recording, String> {
                     .flatten()
             }) {
                 Some(Sample::Trace(t)) => rec.trace.push(t),
+                // A reply without valid gains (another law) carries none to tune.
                 Some(Sample::Gains(g)) if g.accepted == 1 => {
-                    rec.gains.insert(
-                        g.version,
-                        IsmcGains {
-                            kappa: g.kappa,
-                            eps: g.eps,
-                        },
-                    );
+                    if let Ok(gains) = IsmcGains::new(g.kappa, g.eps) {
+                        rec.gains.insert(g.version, gains);
+                    }
                 }
                 _ => {}
             },
             Item::Metadata(m) if m.name == "daemon" => {
                 rec.rate_hz = m.metadata.get("rate_hz").and_then(|r| r.parse().ok());
                 rec.law = m.metadata.get("law").cloned();
+                rec.clock = m.metadata.get("clock").cloned();
             }
             Item::Metadata(m) if m.name == "daemon.config" => {
                 if let (Some(p), Some(t)) = (m.metadata.get("path"), m.metadata.get("toml")) {
@@ -65,9 +68,20 @@ fn read(path: &Path) -> Result<Recording, String> {
         true
     })
     .map_err(|e| format!("{}: {e}", path.display()))?;
-    if let End::Truncated { offset, reason } = report.end {
+    if let Err(d) = report.intact() {
+        if !skip_damaged {
+            return Err(format!(
+                "{}: {d}; `--skip-damaged` tunes from the rest, `recorder recover` saves every intact chunk",
+                path.display()
+            ));
+        }
+        for d in &d.0 {
+            eprintln!("tuner-client: {}: skipped: {d}", path.display());
+        }
+    }
+    if let End::CutOff { at, reason } = report.end {
         eprintln!(
-            "tuner-client: {}: cut off at byte {offset} ({reason}); using what came before",
+            "tuner-client: {}: cut off at byte {at} ({reason}); using what came before",
             path.display()
         );
     }
@@ -76,15 +90,17 @@ fn read(path: &Path) -> Result<Recording, String> {
 
 /// The updates of every tuning experiment in `files` (read in order), with `knowledge`
 /// if given, else the daemon config stored in the recording, else the shipped model.
+/// A recording with damaged chunks is refused unless `skip_damaged`.
 pub fn offline(
     files: &[std::path::PathBuf],
     knowledge: Option<LawKnowledge>,
     exp: &WaferExchange,
     beta: f64,
+    skip_damaged: bool,
 ) -> Result<Vec<Row>, String> {
     let mut recs = files
         .iter()
-        .map(|f| read(f))
+        .map(|f| read(f, skip_damaged))
         .collect::<Result<Vec<_>, _>>()?;
     let first = recs.first_mut().ok_or("no recording given")?;
     if let Some(law) = first.law.as_deref().filter(|l| !l.starts_with("ismc")) {
@@ -95,6 +111,7 @@ pub fn offline(
     let rate_hz = first
         .rate_hz
         .ok_or("the recording has no daemon metadata (its rate): was the daemon running?")?;
+    let plant_waits = first.clock.as_deref() == Some("lockstep");
     let knowledge = match (knowledge, &first.daemon_config) {
         (Some(k), _) => k,
         (None, Some((path, text))) => {
@@ -110,7 +127,7 @@ pub fn offline(
         gains.extend(r.gains);
     }
     drop_superseded(&mut trace);
-    let shape = Shape::of(exp, 1.0 / rate_hz);
+    let shape = Shape::of(exp, 1.0 / rate_hz, plant_waits, knowledge.model.mass_kg());
     let mut tuning = Tuning::new(&knowledge, crate::tuning::config(beta)?)?;
     let mut rows = Vec::new();
     // Every stretch of one gains version is a candidate experiment.

@@ -4,7 +4,7 @@
 use plotters::prelude::*;
 
 use crate::tuning::{Row, best};
-use control::self_tuning::Verdict;
+use control::ismc::self_tuning::Verdict;
 
 /// The grid: J at every (κ_i, ε_j).
 pub struct Grid<'a> {
@@ -87,20 +87,20 @@ pub fn fig5(
         let accepted: Vec<(f64, f64)> = p
             .iter()
             .filter(|r| r.it.verdict == Verdict::Accepted)
-            .map(|r| (r.it.tried.kappa, r.it.tried.eps))
+            .map(|r| (r.it.tried.kappa(), r.it.tried.eps()))
             .collect();
         chart.draw_series(LineSeries::new(accepted.clone(), WHITE.stroke_width(2)))?;
         chart.draw_series(
             p.iter()
                 .filter(|r| r.it.verdict == Verdict::Rejected)
-                .map(|r| Circle::new((r.it.tried.kappa, r.it.tried.eps), 2, WHITE.filled())),
+                .map(|r| Circle::new((r.it.tried.kappa(), r.it.tried.eps()), 2, WHITE.filled())),
         )?;
         if let Some(&start) = accepted.first() {
             chart.draw_series(std::iter::once(Cross::new(start, 8, WHITE.stroke_width(3))))?;
         }
         if let Some(b) = best(p) {
             chart.draw_series(std::iter::once(Circle::new(
-                (b.it.tried.kappa, b.it.tried.eps),
+                (b.it.tried.kappa(), b.it.tried.eps()),
                 7,
                 WHITE.stroke_width(3),
             )))?;

@@ -1,6 +1,6 @@
 //! The daemon's status, as a table for the operator or one JSON object.
 
-use ipc_types::{DurationStats, FaultCause, ServoState, StatusSample, get_str};
+use ipc_types::{ClockKind, DurationStats, FaultCause, ServoState, StatusSample, get_str};
 
 /// Prints `s` as text or JSON.
 pub fn print(axis: &str, s: &StatusSample, json: bool) {
@@ -23,20 +23,24 @@ fn to_json(axis: &str, s: &StatusSample) -> serde_json::Value {
     serde_json::json!({
         "axis": axis,
         "protocol": s.protocol,
-        "state": ServoState::from_u32(s.state).name(),
+        "state": ServoState::name_of(s.state),
         "cycle": s.cycle,
         "cycles": s.cycles,
-        "law": get_str(&s.law),
+        "law": s.law_name(),
         "rate_hz": s.rate_hz,
-        "clock": if s.clock == 1 { "lockstep" } else { "realtime" },
+        "clock": ClockKind::name_of(s.clock),
         "realtime_ok": s.realtime_ok == 1,
         "gains_version": s.gains_version,
+        "gains_past_limit": s.gains_past_limit == 1,
         "fault_active": s.fault_active == 1,
-        "last_fault": FaultCause::from_u32(s.last_fault).name(),
+        "last_fault": FaultCause::name_of(s.last_fault),
         "fault_cycle": s.fault_cycle,
         "fault_detail": get_str(&s.fault_detail),
         "latency": stats_json(&s.latency),
         "compute": stats_json(&s.compute),
+        "command_delay": stats_json(&s.command_delay),
+        "late_commands": s.late_commands,
+        "late_commands_per_million": per_million(s.late_commands, s.cycles),
         "overruns": s.overruns,
         "missed_samples": s.missed_samples,
         "late_samples": s.late_samples,
@@ -49,6 +53,14 @@ fn to_json(axis: &str, s: &StatusSample) -> serde_json::Value {
         "error_m": s.error_m,
         "command_n": s.command_n,
     })
+}
+
+fn per_million(n: u64, of: u64) -> f64 {
+    if of == 0 {
+        0.0
+    } else {
+        n as f64 * 1e6 / of as f64
+    }
 }
 
 fn print_text(axis: &str, s: &StatusSample) {
@@ -66,11 +78,11 @@ fn print_text(axis: &str, s: &StatusSample) {
     };
     println!(
         "axis {axis}: {}  cycle {}  law {}  {:.0} Hz {}  rt {}",
-        ServoState::from_u32(s.state).name(),
+        ServoState::name_of(s.state),
         s.cycle,
-        get_str(&s.law),
+        s.law_name(),
         s.rate_hz,
-        if s.clock == 1 { "lockstep" } else { "realtime" },
+        ClockKind::name_of(s.clock),
         if s.realtime_ok == 1 {
             "ok"
         } else {
@@ -79,6 +91,12 @@ fn print_text(axis: &str, s: &StatusSample) {
     );
     line("wake-up", &s.latency);
     line("compute", &s.compute);
+    line("cmd delay", &s.command_delay);
+    println!(
+        "late commands {} ({:.0} per million cycles)",
+        s.late_commands,
+        per_million(s.late_commands, s.cycles)
+    );
     println!(
         "overruns {}  missed {}  late {}  out-of-sequence {}  non-finite {}  trace dropped {}  loop allocations {}",
         s.overruns,
@@ -90,8 +108,16 @@ fn print_text(axis: &str, s: &StatusSample) {
         s.loop_allocations
     );
     println!(
-        "position {:.9} m  error {:.3e} m  command {:.3} N  gains v{}",
-        s.position_m, s.error_m, s.command_n, s.gains_version
+        "position {:.9} m  error {:.3e} m  command {:.3} N  gains v{}{}",
+        s.position_m,
+        s.error_m,
+        s.command_n,
+        s.gains_version,
+        if s.gains_past_limit == 1 {
+            " (PAST the κ/ε stability bound: set with --past-stability-limit)"
+        } else {
+            ""
+        }
     );
     if s.last_fault != 0 {
         println!(

@@ -5,6 +5,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use control::ismc::IsmcGains;
+use control::ismc::self_tuning::TunerConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::experiment::{Experiment, LawKnowledge};
@@ -80,79 +81,16 @@ pub fn run(
 ) -> Result<(), String> {
     let cfg = crate::tuning::config(sweep.beta)?;
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let pb = bar(sweep.kappas.len() * sweep.epss.len(), "grid");
-    let mut cost = vec![vec![f64::NAN; sweep.epss.len()]; sweep.kappas.len()];
-    let mut csv = String::from("kappa_n,eps_mps,cost_m2\n");
-    for (i, &k) in sweep.kappas.iter().enumerate() {
-        for (j, &e) in sweep.epss.iter().enumerate() {
-            let gains = IsmcGains::new(k, e).map_err(|e| e.0)?;
-            let m = exp.run(gains)?;
-            cost[i][j] = m.window_error().iter().map(|x| x * x).sum();
-            let _ = writeln!(csv, "{k},{e},{:e}", cost[i][j]);
-            pb.set_message(format!("κ {k:.1} ε {e:.4} J {:.3e}", cost[i][j]));
-            pb.inc(1);
-        }
-    }
-    pb.finish_and_clear();
-    let mut paths: Vec<Vec<Row>> = Vec::new();
-    let pb = bar(sweep.starts.len() * sweep.iterations, "paths");
-    for &start in &sweep.starts {
-        let rows = tune(
-            exp,
-            Tuning::new(knowledge, cfg)?,
-            start,
-            sweep.iterations,
-            |r| {
-                pb.set_message(format!(
-                    "κ {:.1} ε {:.4} J {:.3e}",
-                    r.it.tried.kappa, r.it.tried.eps, r.it.cost
-                ));
-                pb.inc(1);
-            },
-        )?;
-        paths.push(rows);
-    }
-    pb.finish_and_clear();
-
-    let mut paths_csv =
-        String::from("path,k,kappa_n,eps_mps,cost_m2,verdict,next_kappa_n,next_eps_mps\n");
-    for (p, rows) in paths.iter().enumerate() {
-        for r in rows {
-            let _ = writeln!(
-                paths_csv,
-                "{p},{},{},{},{:e},{:?},{},{}",
-                r.it.k,
-                r.it.tried.kappa,
-                r.it.tried.eps,
-                r.it.cost,
-                r.it.verdict,
-                r.it.next.kappa,
-                r.it.next.eps
-            );
-        }
-    }
-    let (bi, bj) = argmin(&cost);
+    let cost = grid_costs(exp, sweep)?;
+    let paths = tuning_paths(exp, knowledge, cfg, sweep)?;
     let limit = knowledge.kappa_over_eps_limit()?;
-    let summary = serde_json::json!({
-        "experiments": where_,
-        "grid_min": {"kappa": sweep.kappas[bi], "eps": sweep.epss[bj], "cost": cost[bi][bj]},
-        "kappa_over_eps_limit": limit,
-        "paths": paths.iter().map(|p| {
-            let b = best(p);
-            serde_json::json!({
-                "start": {"kappa": p[0].it.tried.kappa, "eps": p[0].it.tried.eps},
-                "end": b.map(|b| serde_json::json!({"kappa": b.it.tried.kappa, "eps": b.it.tried.eps, "cost": b.it.cost})),
-                "iterations": p,
-            })
-        }).collect::<Vec<_>>(),
-        "config": cfg,
-    });
+    let summary = summary_json(where_, sweep, &cost, &paths, limit, cfg);
     let write = |name: &str, text: &str| {
         std::fs::write(dir.join(name), text)
             .map_err(|e| format!("{}: {e}", dir.join(name).display()))
     };
-    write("sweep.csv", &csv)?;
-    write("paths.csv", &paths_csv)?;
+    write("sweep.csv", &grid_csv(sweep, &cost))?;
+    write("paths.csv", &paths_csv(&paths))?;
     write("sweep.json", &format!("{summary:#}\n"))?;
     fig5(
         &Grid {
@@ -166,7 +104,121 @@ pub fn run(
         &dir.join("sweep.png"),
     )
     .map_err(|e| format!("sweep.png: {e}"))?;
+    print_summary(sweep, &cost, &paths, where_);
+    println!(
+        "wrote {}/sweep.png, sweep.csv, paths.csv, sweep.json",
+        dir.display()
+    );
+    Ok(())
+}
 
+/// J at every (κ, ε) of the grid: `cost[i][j]` for `kappas[i]`, `epss[j]`.
+fn grid_costs(exp: &mut dyn Experiment, sweep: &Sweep) -> Result<Vec<Vec<f64>>, String> {
+    let pb = bar(sweep.kappas.len() * sweep.epss.len(), "grid");
+    let mut cost = vec![vec![f64::NAN; sweep.epss.len()]; sweep.kappas.len()];
+    for (i, &k) in sweep.kappas.iter().enumerate() {
+        for (j, &e) in sweep.epss.iter().enumerate() {
+            let gains = IsmcGains::new(k, e).map_err(|e| e.0)?;
+            let m = exp.run(gains)?;
+            cost[i][j] = m.window_error().iter().map(|x| x * x).sum();
+            pb.set_message(format!("κ {k:.1} ε {e:.4} J {:.3e}", cost[i][j]));
+            pb.inc(1);
+        }
+    }
+    pb.finish_and_clear();
+    Ok(cost)
+}
+
+/// The tuning path from each starting point.
+fn tuning_paths(
+    exp: &mut dyn Experiment,
+    knowledge: &LawKnowledge,
+    cfg: TunerConfig,
+    sweep: &Sweep,
+) -> Result<Vec<Vec<Row>>, String> {
+    let mut paths: Vec<Vec<Row>> = Vec::new();
+    let pb = bar(sweep.starts.len() * sweep.iterations, "paths");
+    for &start in &sweep.starts {
+        let rows = tune(
+            exp,
+            Tuning::new(knowledge, cfg)?,
+            start,
+            sweep.iterations,
+            |r| {
+                pb.set_message(format!(
+                    "κ {:.1} ε {:.4} J {:.3e}",
+                    r.it.tried.kappa(),
+                    r.it.tried.eps(),
+                    r.it.cost
+                ));
+                pb.inc(1);
+            },
+        )?;
+        paths.push(rows);
+    }
+    pb.finish_and_clear();
+    Ok(paths)
+}
+
+fn grid_csv(sweep: &Sweep, cost: &[Vec<f64>]) -> String {
+    let mut csv = String::from("kappa_n,eps_mps,cost_m2\n");
+    for (i, &k) in sweep.kappas.iter().enumerate() {
+        for (j, &e) in sweep.epss.iter().enumerate() {
+            let _ = writeln!(csv, "{k},{e},{:e}", cost[i][j]);
+        }
+    }
+    csv
+}
+
+fn paths_csv(paths: &[Vec<Row>]) -> String {
+    let mut csv =
+        String::from("path,k,kappa_n,eps_mps,cost_m2,verdict,next_kappa_n,next_eps_mps\n");
+    for (p, rows) in paths.iter().enumerate() {
+        for r in rows {
+            let _ = writeln!(
+                csv,
+                "{p},{},{},{},{:e},{:?},{},{}",
+                r.it.k,
+                r.it.tried.kappa(),
+                r.it.tried.eps(),
+                r.it.cost,
+                r.it.verdict,
+                r.it.next.kappa(),
+                r.it.next.eps()
+            );
+        }
+    }
+    csv
+}
+
+/// sweep.json: the grid's minimum, each path's start and best, and the settings.
+fn summary_json(
+    where_: &str,
+    sweep: &Sweep,
+    cost: &[Vec<f64>],
+    paths: &[Vec<Row>],
+    limit: Option<f64>,
+    cfg: TunerConfig,
+) -> serde_json::Value {
+    let (bi, bj) = argmin(cost);
+    serde_json::json!({
+        "experiments": where_,
+        "grid_min": {"kappa": sweep.kappas[bi], "eps": sweep.epss[bj], "cost": cost[bi][bj]},
+        "kappa_over_eps_limit": limit,
+        "paths": paths.iter().map(|p| {
+            let b = best(p);
+            serde_json::json!({
+                "start": {"kappa": p[0].it.tried.kappa(), "eps": p[0].it.tried.eps()},
+                "end": b.map(|b| serde_json::json!({"kappa": b.it.tried.kappa(), "eps": b.it.tried.eps(), "cost": b.it.cost})),
+                "iterations": p,
+            })
+        }).collect::<Vec<_>>(),
+        "config": cfg,
+    })
+}
+
+fn print_summary(sweep: &Sweep, cost: &[Vec<f64>], paths: &[Vec<Row>], where_: &str) {
+    let (bi, bj) = argmin(cost);
     println!(
         "J(κ, ε) over κ ∈ [{}, {}] N, ε ∈ [{}, {}] m/s ({} × {} experiments, {where_})",
         sweep.kappas[0],
@@ -180,25 +232,20 @@ pub fn run(
         "least cost on the grid: J = {:.4e} m² at κ = {}, ε = {:.5}",
         cost[bi][bj], sweep.kappas[bi], sweep.epss[bj]
     );
-    for p in &paths {
+    for p in paths {
         if let Some(b) = best(p) {
             println!(
                 "path from κ = {}, ε = {}: best κ = {:.2}, ε = {:.5}, J = {:.4e} after {} iterations",
-                p[0].it.tried.kappa,
-                p[0].it.tried.eps,
-                b.it.tried.kappa,
-                b.it.tried.eps,
+                p[0].it.tried.kappa(),
+                p[0].it.tried.eps(),
+                b.it.tried.kappa(),
+                b.it.tried.eps(),
                 b.it.cost,
                 p.len()
             );
         }
     }
     println!("paper (Fig. 5): minima around κ ≈ 115 N, ε ≈ 0.0045 m/s");
-    println!(
-        "wrote {}/sweep.png, sweep.csv, paths.csv, sweep.json",
-        dir.display()
-    );
-    Ok(())
 }
 
 fn argmin(cost: &[Vec<f64>]) -> (usize, usize) {

@@ -1,9 +1,9 @@
 //! The self-tuning session: experiments with the gains the Gauss-Newton tuner proposes, the
 //! update from the model and each measured error, and the iteration table.
 
+use control::ismc::gradient::{SensitivityModel, gradients_forward};
+use control::ismc::self_tuning::{Iteration, SelfTuner, StepKind, TunerConfig, Verdict};
 use control::ismc::{IsmcGains, IsmcMode};
-use control::ismc_gradient::{SensitivityModel, gradients_forward};
-use control::self_tuning::{Iteration, SelfTuner, StepKind, TunerConfig, Verdict};
 use serde::Serialize;
 
 use crate::experiment::{Experiment, LawKnowledge, Measured};
@@ -99,8 +99,8 @@ pub fn print_table(rows: &[Row]) {
         println!(
             "{:>3} {:>9.3} {:>9.6} {:>12.5e} {:>7} {:>4} {:>9.3} {:>9.6} {:>7}",
             it.k,
-            it.tried.kappa,
-            it.tried.eps,
+            it.tried.kappa(),
+            it.tried.eps(),
             it.cost,
             if it.verdict == Verdict::Accepted {
                 "accept"
@@ -112,18 +112,18 @@ pub fn print_table(rows: &[Row]) {
             } else {
                 "LM"
             },
-            it.next.kappa,
-            it.next.eps,
+            it.next.kappa(),
+            it.next.eps(),
             r.version
         );
     }
     if let Some(b) = best(rows) {
         println!(
             "best: κ = {:.3} N, ε = {:.6} m/s, J = {:.5e} m² (κ/ε = {:.0} N·s/m)",
-            b.it.tried.kappa,
-            b.it.tried.eps,
+            b.it.tried.kappa(),
+            b.it.tried.eps(),
             b.it.cost,
-            b.it.tried.kappa / b.it.tried.eps
+            b.it.tried.kappa() / b.it.tried.eps()
         );
     }
 }
@@ -132,7 +132,7 @@ pub fn print_table(rows: &[Row]) {
 mod tests {
     use super::*;
     use crate::experiment::Simulated;
-    use control::wafer_exchange::WaferExchange;
+    use control::ismc::wafer_exchange::WaferExchange;
 
     #[test]
     fn tuning_the_wafer_exchange_in_simulation_lowers_the_cost_inside_the_bounds() {
@@ -164,8 +164,8 @@ mod tests {
         let b = cfg.bounds;
         assert!(
             rows.iter()
-                .all(|r| (b.kappa_min..=b.kappa_max).contains(&r.it.next.kappa)
-                    && (b.eps_min..=b.eps_max).contains(&r.it.next.eps))
+                .all(|r| (b.kappa_min..=b.kappa_max).contains(&r.it.next.kappa())
+                    && (b.eps_min..=b.eps_max).contains(&r.it.next.eps()))
         );
     }
 

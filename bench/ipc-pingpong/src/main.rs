@@ -20,7 +20,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use ipc_types::services::{self, CommandReader, CommandWriter, newest};
-use ipc_types::{ActuatorCommand, EncoderSample, PROTOCOL_VERSION, Topic, monotonic_ns};
+use ipc_types::{ActuatorCommand, AxisPorts, EncoderSample, Topic};
+use servo_rt::now_ns as monotonic_ns;
 
 /// A side gives up when its peer has not answered for this long.
 const PEER_TIMEOUT_NS: u64 = 2_000_000_000;
@@ -183,20 +184,45 @@ fn ping(cli: &Cli) -> Result<(), String> {
     let err = |e: ipc_types::IpcError| e.to_string();
     services::cleanup_and_count_alive("");
     let node = services::node("ipc-pingpong.ping").map_err(err)?;
-    let tx = match cli.command_via {
+    let tx = command_tx(&node, &axis, cli.command_via)?;
+    let encoder = AxisPorts::new(&node, &axis)
+        .encoder()
+        .subscriber()
+        .map_err(err)?;
+    let mut pong = spawn_pong(cli, &axis)?;
+    // After the spawn, so that the child does not inherit the ping side's core and priority.
+    realtime(cli.ping_cpu, cli.ping_priority);
+    let (mut rtt_ns, elapsed_s) = round_trips(cli, &tx, &encoder)?;
+    let status = pong.0.wait().map_err(|e| format!("pong side: {e}"))?;
+    if !status.success() {
+        return Err(format!("the pong side failed ({status})"));
+    }
+    report(cli, &mut rtt_ns, elapsed_s);
+    Ok(())
+}
+
+/// The ping side's end of the command channel, over `via`.
+fn command_tx(node: &Node<ipc::Service>, axis: &str, via: Via) -> Result<CommandTx, String> {
+    let err = |e: ipc_types::IpcError| e.to_string();
+    Ok(match via {
         Via::Blackboard => {
-            CommandTx::Board(services::command_writer(&node, &axis, PROTOCOL_VERSION).map_err(err)?)
+            CommandTx::Board(AxisPorts::new(node, axis).command().writer().map_err(err)?)
         }
         Via::Pubsub => CommandTx::Pub(
-            services::publisher(&node, &axis, Topic::Command, PROTOCOL_VERSION).map_err(err)?,
+            AxisPorts::new(node, axis)
+                .stream::<ActuatorCommand>(Topic::Command)
+                .publisher()
+                .map_err(err)?,
         ),
-    };
-    let encoder = services::encoder_subscriber(&node, &axis, PROTOCOL_VERSION).map_err(err)?;
+    })
+}
 
+/// Starts this executable as the pong side on `axis`, for every round trip of `cli`.
+fn spawn_pong(cli: &Cli, axis: &str) -> Result<PongProcess, String> {
     let total = cli.warm_up + cli.round_trips;
     let exe = std::env::current_exe().map_err(|e| format!("own executable: {e}"))?;
     let mut pong = Command::new(exe);
-    pong.args(["--pong-axis", &axis])
+    pong.args(["--pong-axis", axis])
         .args(["--round-trips", &total.to_string(), "--warm-up", "0"])
         .args(["--command-via", cli.command_via.name()])
         .args(["--pong-spin-us", &cli.pong_spin_us.to_string()])
@@ -207,13 +233,20 @@ fn ping(cli: &Cli) -> Result<(), String> {
     if let Some(p) = cli.pong_priority {
         pong.args(["--pong-priority", &p.to_string()]);
     }
-    let mut pong = PongProcess(
+    Ok(PongProcess(
         pong.spawn()
             .map_err(|e| format!("cannot start the pong side: {e}"))?,
-    );
-    // After the spawn, so that the child does not inherit the ping side's core and priority.
-    realtime(cli.ping_cpu, cli.ping_priority);
+    ))
+}
 
+/// Waits for the pong side, then runs the warm-up and the measured round trips: the measured
+/// round-trip times, ns, and how long the measured ones took, s.
+fn round_trips(
+    cli: &Cli,
+    tx: &CommandTx,
+    encoder: &Subscriber<ipc::Service, EncoderSample, ()>,
+) -> Result<(Vec<u64>, f64), String> {
+    let total = cli.warm_up + cli.round_trips;
     let spin = cli.ping_spin_us * 1000;
     let sleep = cli.ping_sleep_us * 1000;
     // Sample 0 says the pong side is up (allow it 2 s to start).
@@ -222,7 +255,7 @@ fn ping(cli: &Cli) -> Result<(), String> {
         0,
         1_000_000,
         "first sample from the pong side",
-        || newest(&encoder).filter(|s| s.cycle == 0),
+        || newest(encoder).filter(|s| s.cycle == 0),
     )?;
     let mut rtt_ns = Vec::with_capacity(cli.round_trips);
     let mut started = monotonic_ns();
@@ -240,7 +273,7 @@ fn ping(cli: &Cli) -> Result<(), String> {
         })?;
         poll_for(t0, spin, sleep, "answer from the pong side", || {
             // The answer to command k is sample k + 1, as the plant answers the daemon.
-            newest(&encoder).filter(|s| s.cycle == k + 1)
+            newest(encoder).filter(|s| s.cycle == k + 1)
         })?;
         let t1 = monotonic_ns();
         if k >= cli.warm_up as u64 {
@@ -248,29 +281,32 @@ fn ping(cli: &Cli) -> Result<(), String> {
         }
     }
     let elapsed_s = (monotonic_ns() - started) as f64 / 1e9;
-    let status = pong.0.wait().map_err(|e| format!("pong side: {e}"))?;
-    if !status.success() {
-        return Err(format!("the pong side failed ({status})"));
-    }
-    report(cli, &mut rtt_ns, elapsed_s);
-    Ok(())
+    Ok((rtt_ns, elapsed_s))
 }
 
 fn pong(cli: &Cli, axis: &str) -> Result<(), String> {
     realtime(cli.pong_cpu, cli.pong_priority);
     let err = |e: ipc_types::IpcError| e.to_string();
     let node = services::node("ipc-pingpong.pong").map_err(err)?;
-    let encoder = services::encoder_publisher(&node, axis, PROTOCOL_VERSION).map_err(err)?;
+    let encoder = AxisPorts::new(&node, axis)
+        .encoder()
+        .publisher()
+        .map_err(err)?;
     let rx = match cli.command_via {
         // The ping side created the blackboard before starting us.
         Via::Blackboard => CommandRx::Board(
-            services::command_reader(&node, axis, PROTOCOL_VERSION)
+            AxisPorts::new(&node, axis)
+                .command()
+                .reader()
                 .map_err(err)?
                 .ok_or("the command blackboard does not exist")?,
         ),
         // The stack's subscribers of its streams have a buffer of 8.
         Via::Pubsub => CommandRx::Sub(
-            services::subscriber(&node, axis, Topic::Command, PROTOCOL_VERSION, 8).map_err(err)?,
+            AxisPorts::new(&node, axis)
+                .stream::<ActuatorCommand>(Topic::Command)
+                .subscriber_with_buffer(8)
+                .map_err(err)?,
         ),
     };
     let spin = cli.pong_spin_us * 1000;

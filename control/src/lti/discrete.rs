@@ -218,12 +218,14 @@ impl DiscreteSs {
         })
     }
 
-    /// Eigenvalues of A.
+    /// Eigenvalues of A, computed from A balanced ([`super::matrix::balance`]): a realisation
+    /// with entries from 1e-13 to 1e4 (the seed-000 loop) otherwise loses digits in them.
     pub fn poles(&self) -> Vec<Complex<f64>> {
         if self.order() == 0 {
             return Vec::new();
         }
-        self.a.complex_eigenvalues().iter().copied().collect()
+        let (balanced, _) = super::matrix::balance(&self.a);
+        balanced.complex_eigenvalues().iter().copied().collect()
     }
 
     /// Largest pole magnitude.

@@ -2,15 +2,19 @@
 //!
 //! Two representations with two jobs: [`DiscreteSs`] (heap matrices) for analysis and
 //! composition, where sizes add up; [`FixedSs`] (const-generic matrices) for the sample
-//! loop, where a step must not allocate.
+//! loop, where a step must not allocate. [`ContinuousSs`] for the stage between samples:
+//! [`delayed`] holds a command that arrives inside the period.
 
 mod analysis;
 mod continuous;
+pub mod delayed;
 mod discrete;
 mod fixed;
+pub mod matrix;
 
 pub use analysis::{LoopMargins, loop_margins};
 pub use continuous::ContinuousSs;
+pub use delayed::{DelayedZoh, with_input_delay};
 pub use discrete::DiscreteSs;
 pub use fixed::FixedSs;
 

@@ -9,6 +9,7 @@ use serde::Deserialize;
 
 use super::ModelError;
 use crate::lti::{DiscreteSs, FixedSs};
+use crate::stage::DelayedInputPlant;
 
 /// The shipped seed-000 model file.
 pub const SEED000_JSON: &str = include_str!("../../models/seed000-wafer-stage.json");
@@ -122,6 +123,14 @@ impl StageModelFile {
     /// The plant for the sample loop.
     pub fn plant_fixed(&self) -> Result<FixedSs<8>, ModelError> {
         FixedSs::try_from(&self.plant()).map_err(|e| ModelError(format!("plant: {e}")))
+    }
+
+    /// The plant for the sample loop, able to take a command that arrives inside the period
+    /// ([`crate::stage::Stage::apply_delayed`]): the file gives P sampled only, so the stage
+    /// between samples is its continuous-time equivalent (`d2c`,
+    /// [`crate::lti::ContinuousSs::from_zoh`]).
+    pub fn delayed_plant(&self) -> Result<DelayedInputPlant<8>, ModelError> {
+        DelayedInputPlant::new(self.plant_fixed()?).map_err(|e| ModelError(format!("plant: {e}")))
     }
 
     /// The controller for the sample loop.

@@ -12,7 +12,7 @@ use crate::any_law::LawSpec;
 use crate::lti::{ContinuousSs, FixedSs};
 use crate::scan::ScanSpec;
 use crate::sta::NominalPlant;
-use crate::stage::LinearPlant;
+use crate::stage::{DelayedInputPlant, LinearPlant};
 
 /// The shipped seed-002 model file.
 pub const SEED002_JSON: &str = include_str!("../../models/seed002-linear-motor.json");
@@ -80,23 +80,36 @@ impl Seed002 {
         Ok(file)
     }
 
-    /// G(s) = K/(s(s + Tv)) with state (position m, velocity m/s), exactly discretised
-    /// (zero-order hold) at `period_s`.
-    pub fn plant_fixed(&self, period_s: f64) -> Result<FixedSs<2>, ModelError> {
+    /// G(s) = K/(s(s + Tv)) with state (position m, velocity m/s), continuous time.
+    pub fn continuous(&self) -> Result<ContinuousSs, ModelError> {
         let NominalPlant { k, tv } = self.plant;
-        let sys = ContinuousSs::new(
+        ContinuousSs::new(
             DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 0.0, -tv]),
             DVector::from_column_slice(&[0.0, k]),
             RowDVector::from_row_slice(&[1.0, 0.0]),
             0.0,
         )
-        .and_then(|c| c.zoh(period_s))
-        .map_err(|e| ModelError(format!("seed-002 plant: {e}")))?;
-        FixedSs::try_from(&sys).map_err(|e| ModelError(format!("seed-002 plant: {e}")))
+        .map_err(|e| ModelError(format!("seed-002 plant: {e}")))
+    }
+
+    /// G(s), exactly discretised (zero-order hold) at `period_s`.
+    pub fn plant_fixed(&self, period_s: f64) -> Result<FixedSs<2>, ModelError> {
+        self.continuous()?
+            .zoh(period_s)
+            .and_then(|sys| FixedSs::try_from(&sys))
+            .map_err(|e| ModelError(format!("seed-002 plant: {e}")))
     }
 
     /// The plant at rest, for a [`crate::stage::Stage`].
     pub fn plant(&self, period_s: f64) -> Result<LinearPlant<2>, ModelError> {
         self.plant_fixed(period_s).map(LinearPlant::new)
+    }
+
+    /// The plant at rest, able to take a command that arrives inside the period
+    /// ([`crate::stage::Stage::apply_delayed`]), from G(s) itself; as sampled it is
+    /// [`Self::plant`] bit for bit.
+    pub fn delayed_plant(&self, period_s: f64) -> Result<DelayedInputPlant<2>, ModelError> {
+        DelayedInputPlant::from_continuous(&self.continuous()?, period_s)
+            .map_err(|e| ModelError(format!("seed-002 plant: {e}")))
     }
 }

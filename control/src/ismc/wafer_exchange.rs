@@ -1,8 +1,9 @@
 //! The wafer-exchange experiment of seed 000 (Figs. 5 and 6), as this project chose it.
 //!
 //! The paper does not give the move, the disturbance or where t = 0 lies; our choices:
-//! - the move: 0.2 m, jerk-limited, 1 m/s, 10 m/s², 1000 m/s³ (0.22 s; peak feedforward
-//!   force m·a ≈ 1.4 kN), a long-stroke exchange move of a wafer stage;
+//! - the move: 0.2 m, jerk-limited, 1 m/s, 10 m/s², 1000 m/s³ (0.31 s: 0.11 s accelerating
+//!   and braking each, 0.09 s at 1 m/s; peak feedforward force m·a ≈ 1.4 kN), a long-stroke
+//!   exchange move of a wafer stage;
 //! - t = 0 at the end of the setpoint move; the performance window of eq. (23) is
 //!   t ∈ [0, 0.15] s, the settling after the move, as Fig. 6 reads;
 //! - f_d = −20 N, constant, against the direction of travel (a cable-slab or friction-like
@@ -12,10 +13,10 @@
 //! - 0.5 s at rest before the move so that every integrator has settled on f_d.
 
 use crate::law::{Law, Setpoint};
-use crate::models::StageModelFile;
+use crate::models::{ModelError, StageModelFile};
 use crate::profile::{JerkLimitedMove, MoveLimits, Scheduled};
-use crate::sim::{Trace, simulate};
-use crate::stage::{Disturbance, LinearPlant, Stage, StageConfig, Step};
+use crate::sim::{Trace, simulate, simulate_delayed};
+use crate::stage::{Disturbance, LinearPlant, Plant, Stage, StageConfig, Step};
 
 /// The experiment's parameters.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -103,8 +104,14 @@ impl WaferExchange {
     /// The plant side: the model's plant with the experiment's disturbance and noise; sample 0
     /// is at t = −(pre-roll + move) so that t = 0 is the end of the move.
     pub fn stage(&self, model: &StageModelFile) -> Stage<LinearPlant<8>> {
+        self.stage_of(
+            model,
+            LinearPlant::new(model.plant_fixed().expect("8th-order plant")),
+        )
+    }
+
+    fn stage_of<P: Plant>(&self, model: &StageModelFile, plant: P) -> Stage<P> {
         let t = model.period_s();
-        let sched = self.schedule(t);
         let config = StageConfig {
             disturbance: Disturbance {
                 force_n: Step::constant(self.force_disturbance_n),
@@ -113,25 +120,44 @@ impl WaferExchange {
             noise_std_m: self.noise_std_m,
             noise_seed: self.noise_seed,
             extra_delay: 0,
-            t0_s: -(sched.end_k() as f64) * t,
+            t0_s: -(self.schedule(t).end_k() as f64) * t,
         };
-        Stage::new(
-            LinearPlant::new(model.plant_fixed().expect("8th-order plant")),
-            t,
-            config,
-        )
+        Stage::new(plant, t, config)
     }
 
     /// Runs `law` through the experiment on `model`.
     pub fn run<L: Law + ?Sized>(&self, model: &StageModelFile, law: &mut L) -> Run {
+        let mut stage = self.stage(model);
+        self.run_with(model, |sched, n| {
+            simulate(&mut stage, law, |k| sched.at(k), n)
+        })
+    }
+
+    /// [`Self::run`] with every command reaching the stage `command_delay_s` after its sample
+    /// (the delayed zero-order hold of the model's continuous-time equivalent).
+    pub fn run_delayed<L: Law + ?Sized>(
+        &self,
+        model: &StageModelFile,
+        law: &mut L,
+        command_delay_s: f64,
+    ) -> Result<Run, ModelError> {
+        let mut stage = self.stage_of(model, model.delayed_plant()?);
+        Ok(self.run_with(model, |sched, n| {
+            simulate_delayed(&mut stage, law, |k| sched.at(k), n, command_delay_s)
+        }))
+    }
+
+    fn run_with(
+        &self,
+        model: &StageModelFile,
+        simulate: impl FnOnce(&Scheduled<JerkLimitedMove>, usize) -> Trace,
+    ) -> Run {
         let t = model.period_s();
         let sched = self.schedule(t);
         let end = sched.end_k() as usize;
         let n = end + self.window_samples(t);
-        let mut stage = self.stage(model);
-        let trace = simulate(&mut stage, law, |k| sched.at(k), n);
         Run {
-            trace,
+            trace: simulate(&sched, n),
             window_start: end,
             window_end: n,
         }

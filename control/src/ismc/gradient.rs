@@ -26,8 +26,8 @@ use std::ops::Range;
 
 use nalgebra::{DMatrix, DVector, SVector};
 
+use crate::ismc::stability::sigma_map;
 use crate::ismc::{Derivative, IsmcGains, IsmcMode};
-use crate::ismc_stability::sigma_map;
 use crate::lti::{FixedSs, LtiError};
 use crate::models::StageModelFile;
 

@@ -15,12 +15,17 @@
 //!   is known before e(k) is used.
 //! - de/dt: selectable ([`Derivative`]): the backward difference or the second-order
 //!   backward difference (BDF2, the default of [`crate::any_law::IsmcSpec`] because it admits
-//!   a larger κ/ε inside the boundary layer, see [`crate::ismc_stability`]). At the first
+//!   a larger κ/ε inside the boundary layer, see [`crate::ismc::stability`]). At the first
 //!   sample after a reset the previous errors are taken equal to the current one, so enabling
 //!   the law with an error does not kick.
 //!
 //! Modes: PD (the switching part off, κ = 0 in effect), PID (the linear branch κσ/ε
 //! everywhere, no saturation) and SMC (the saturation of (5)).
+
+pub mod gradient;
+pub mod self_tuning;
+pub mod stability;
+pub mod wafer_exchange;
 
 use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
@@ -54,13 +59,13 @@ pub enum Derivative {
     Bdf2,
 }
 
-/// Gains of the saturated integrator, the ones the tuner changes.
+/// Gains of the saturated integrator, the ones the tuner changes; built only through
+/// [`IsmcGains::new`] (deserialising goes through it too).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawGains")]
 pub struct IsmcGains {
-    /// κ ≥ 0, N.
-    pub kappa: f64,
-    /// ε > 0, the boundary layer width of σ, m/s.
-    pub eps: f64,
+    kappa: f64,
+    eps: f64,
 }
 
 crate::error::message_error!(
@@ -68,18 +73,49 @@ crate::error::message_error!(
     GainsError
 );
 
+#[derive(Deserialize)]
+struct RawGains {
+    kappa: f64,
+    eps: f64,
+}
+
+impl TryFrom<RawGains> for IsmcGains {
+    type Error = GainsError;
+    fn try_from(r: RawGains) -> Result<Self, GainsError> {
+        Self::new(r.kappa, r.eps)
+    }
+}
+
 impl IsmcGains {
-    /// Checks κ finite and ≥ 0, ε finite and > 0.
+    /// Checks κ finite and ≥ 0, ε finite and > 0. κ = −0 is taken as 0 (it is the same gain, and
+    /// a status reading "kappa -0" would only puzzle).
     pub fn new(kappa: f64, eps: f64) -> Result<Self, GainsError> {
         if !(kappa.is_finite() && kappa >= 0.0) {
             return Err(GainsError(format!(
-                "kappa must be finite and >= 0, got {kappa}"
+                "kappa must be finite and >= 0, got {}",
+                crate::show::short(kappa)
             )));
         }
         if !(eps.is_finite() && eps > 0.0) {
-            return Err(GainsError(format!("eps must be finite and > 0, got {eps}")));
+            return Err(GainsError(format!(
+                "eps must be finite and > 0, got {}",
+                crate::show::short(eps)
+            )));
         }
-        Ok(Self { kappa, eps })
+        Ok(Self {
+            kappa: kappa + 0.0,
+            eps,
+        })
+    }
+
+    /// κ ≥ 0, N: the level of the saturated integrator.
+    pub fn kappa(&self) -> f64 {
+        self.kappa
+    }
+
+    /// ε > 0, m/s: the boundary-layer width of σ.
+    pub fn eps(&self) -> f64 {
+        self.eps
     }
 }
 

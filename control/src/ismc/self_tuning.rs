@@ -12,7 +12,7 @@
 use serde::Serialize;
 
 use crate::ismc::IsmcGains;
-use crate::ismc_gradient::ErrorGradients;
+use crate::ismc::gradient::ErrorGradients;
 
 /// Where the tuner may put the gains.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -1,23 +1,27 @@
-//! A global allocator that counts the allocations made by the real-time loop thread, so the
-//! daemon can report (and the tests assert) that the loop allocates nothing after start-up.
+//! A global allocator that counts the allocations of marked threads, so a binary can report
+//! (and a test assert) that its real-time thread allocates nothing after start-up.
+//!
+//! Install it with `#[global_allocator] static A: servo_rt::alloc::CountingAlloc =
+//! servo_rt::alloc::CountingAlloc;`, mark the thread with [`count_this_thread`] when its
+//! start-up is over, and read [`counted`].
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// The system allocator plus a counter for the loop thread.
+/// The system allocator plus a counter for the marked threads.
 pub struct CountingAlloc;
 
-static LOOP_ALLOCS: AtomicU64 = AtomicU64::new(0);
+static COUNTED: AtomicU64 = AtomicU64::new(0);
 
 thread_local! {
-    static IN_LOOP: Cell<bool> = const { Cell::new(false) };
+    static MARKED: Cell<bool> = const { Cell::new(false) };
 }
 
 #[inline]
 fn count() {
-    if IN_LOOP.try_with(|c| c.get()).unwrap_or(false) {
-        LOOP_ALLOCS.fetch_add(1, Ordering::Relaxed);
+    if MARKED.try_with(|c| c.get()).unwrap_or(false) {
+        COUNTED.fetch_add(1, Ordering::Relaxed);
     }
 }
 
@@ -47,12 +51,13 @@ unsafe impl GlobalAlloc for CountingAlloc {
     }
 }
 
-/// Marks the calling thread as the loop thread from now on (or not).
-pub fn set_loop_thread(on: bool) {
-    IN_LOOP.with(|c| c.set(on));
+/// Counts the calling thread's allocations from now on (`true`) or stops (`false`).
+pub fn count_this_thread(on: bool) {
+    MARKED.with(|c| c.set(on));
 }
 
-/// Allocations made by the loop thread since it was marked.
-pub fn loop_allocations() -> u64 {
-    LOOP_ALLOCS.load(Ordering::Relaxed)
+/// Allocations made by marked threads so far (only meaningful where [`CountingAlloc`] is
+/// the global allocator).
+pub fn counted() -> u64 {
+    COUNTED.load(Ordering::Relaxed)
 }

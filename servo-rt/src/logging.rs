@@ -1,0 +1,13 @@
+//! Logging set-up of every binary: plain lines on stderr, which a terminal shows and
+//! journald stores (systemd adds the time), filtered by `RUST_LOG` (default `info`).
+
+/// Installs the subscriber (once, first thing in `main`).
+pub fn init() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_env_filter(filter)
+        .init();
+}
