@@ -132,15 +132,20 @@ fn loop_thread_makes_only_clock_and_ipc_syscalls(clock: &str) {
         "strace is needed (apt-get install -y strace; .ci/run installs it)"
     );
     let axis = axis(&format!("syscalls-{clock}"));
+    // strace stops the loop at every syscall, and this VM can leave strace off the CPU for
+    // tens of ms: the watchdogs here allow half a second, so the slowdown the test injects
+    // is counted (missed samples) rather than tripping the fault it would on a stage.
+    let tolerant = 2500;
     let stack = Stack::start(
         &axis,
-        &ismc_daemon_config(&axis, "", 50),
-        &wafer_plant_config(&axis, 100, ""),
+        &ismc_daemon_config(&axis, "", tolerant),
+        &wafer_plant_config(&axis, u64::from(tolerant), ""),
         &["--clock", clock],
     );
     let (dir, daemon) = (&stack.dir, &stack.daemon);
     command_ok(&axis, &["enable"]);
-    command_ok(&axis, &["move", "--to", "0.2"]);
+    // Slowly, so a command held through a stall barely moves the stage.
+    command_ok(&axis, &["move", "--to", "0.2", "--profile", "slow"]);
     let tid = loop_tid(daemon.pid());
     let out = dir.join("strace.txt");
     // Attach to the loop thread alone for one second of a move, then detach (SIGINT).
@@ -179,12 +184,10 @@ fn loop_thread_makes_only_clock_and_ipc_syscalls(clock: &str) {
         calls.get("clock_nanosleep").copied().unwrap_or(0) > 200,
         "the loop ticked: {calls:?}"
     );
-    assert_eq!(
-        status(&axis, Duration::from_secs(5))["clock"],
-        clock,
-        "the daemon ran the clock asked for"
-    );
-    assert_eq!(status(&axis, Duration::from_secs(5))["state"], "enabled");
+    let after = status(&axis, Duration::from_secs(5));
+    eprintln!("missed samples under strace: {}", after["missed_samples"]);
+    assert_eq!(after["clock"], clock, "the daemon ran the clock asked for");
+    assert_eq!(after["state"], "enabled", "{after}");
 }
 
 #[test]
