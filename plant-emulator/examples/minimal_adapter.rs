@@ -12,7 +12,7 @@
 use std::time::Duration;
 
 use ipc_types::{AxisPorts, services};
-use plant_emulator::adapter::{self, CommandLink, Hardware, Pace, PassThrough, Timing};
+use plant_emulator::adapter::{self, CommandLink, EventThread, Hardware, Pace, PassThrough, Timing};
 
 /// Your I/O: an encoder latched at each sync instant, an amplifier driven between them.
 struct Mass {
@@ -68,6 +68,8 @@ fn main() -> Result<(), String> {
     };
     let give_up = Duration::from_nanos(timing.period_ns * timing.command_timeout_cycles);
     let mut link = CommandLink::open(&ports, give_up).map_err(|e| e.to_string())?;
+    // Your log of the contract's events, off the cycle (which must not log).
+    let events = EventThread::spawn(stop, |ev| eprintln!("{ev:?}"));
     let mut mass = Mass {
         position_m: 0.0,
         velocity_mps: 0.0,
@@ -82,9 +84,12 @@ fn main() -> Result<(), String> {
         &mut link,
         timing,
         stop,
-        |_| {},
+        |ev| events.push(ev),
     )
-    .map_err(|e| e.to_string())?;
+    .map_err(|e| e.to_string());
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    events.join();
+    let c = c?;
     eprintln!(
         "minimal adapter: {} samples, {} commands ({} late)",
         c.samples, c.commands, c.late_commands

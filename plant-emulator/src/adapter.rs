@@ -278,29 +278,61 @@ impl Commands {
     }
 }
 
+/// How long the daemon has been silent, in this process's own time: a pause of the plant
+/// process (longer than [`MAX_CATCH_UP_NS`] between two looks, as a stall of the whole host
+/// is) is not silence of the daemon, which was stalled with it. Pure: time comes in as
+/// arguments.
+#[derive(Debug, Clone, Copy)]
+pub struct Silence {
+    since_ns: u64,
+    last_look_ns: u64,
+}
+
+impl Silence {
+    /// Heard from the daemon at `now_ns`.
+    pub fn heard(now_ns: u64) -> Self {
+        Self {
+            since_ns: now_ns,
+            last_look_ns: now_ns,
+        }
+    }
+
+    /// A look at `now_ns` that found nothing new: how long the daemon has been silent, ns.
+    pub fn look(&mut self, now_ns: u64) -> u64 {
+        let gap = now_ns.saturating_sub(self.last_look_ns);
+        if gap > MAX_CATCH_UP_NS {
+            self.since_ns += gap;
+        }
+        self.last_look_ns = now_ns;
+        now_ns.saturating_sub(self.since_ns)
+    }
+}
+
 /// The command channel as the plant side keeps it: a daemon that has stopped commanding for
 /// the timeout is gone, so its reader is closed (its blackboard can then go away, and a new
-/// daemon creates a fresh one) and the channel is looked for again every 10 ms.
+/// daemon creates a fresh one) and the channel is looked for again every 10 ms. The dead
+/// daemon's resources are removed off the cycle, by [`EventThread`] on
+/// [`Event::Reconnecting`]: else the link could open the dead daemon's channel again.
 pub struct CommandLink<'a> {
     ports: &'a AxisPorts<'a>,
     reader: Option<CommandReader>,
-    give_up: Duration,
+    give_up_ns: u64,
     last_cycle: u64,
-    last_change: std::time::Instant,
-    last_try: std::time::Instant,
+    silence: Silence,
+    last_try_ns: u64,
 }
 
 impl<'a> CommandLink<'a> {
     /// Opens the channel if the daemon has created it (else it is looked for later).
     pub fn open(ports: &'a AxisPorts<'a>, give_up: Duration) -> Result<Self, services::IpcError> {
-        let now = std::time::Instant::now();
+        let now = now_ns();
         Ok(Self {
             reader: ports.command().reader()?,
             ports,
-            give_up,
+            give_up_ns: give_up.as_nanos() as u64,
             last_cycle: u64::MAX,
-            last_change: now,
-            last_try: now,
+            silence: Silence::heard(now),
+            last_try_ns: now,
         })
     }
 
@@ -310,24 +342,67 @@ impl<'a> CommandLink<'a> {
         &mut self,
         on_event: &mut impl FnMut(Event),
     ) -> Result<Option<ActuatorCommand>, services::IpcError> {
+        let now = now_ns();
         if let Some(r) = &self.reader {
             let c = r.read();
             if c.cycle != self.last_cycle {
                 self.last_cycle = c.cycle;
-                self.last_change = std::time::Instant::now();
-            } else if self.last_change.elapsed() > self.give_up {
+                self.silence = Silence::heard(now);
+            } else if self.silence.look(now) > self.give_up_ns {
                 self.reader = None;
-                self.last_try = std::time::Instant::now();
+                self.last_try_ns = now;
                 on_event(Event::Reconnecting);
             }
         }
-        if self.reader.is_none() && self.last_try.elapsed() >= Duration::from_millis(10) {
-            self.last_try = std::time::Instant::now();
-            services::cleanup_and_count_alive("");
+        if self.reader.is_none() && now - self.last_try_ns >= 10_000_000 {
+            self.last_try_ns = now;
             self.reader = self.ports.command().reader()?;
-            self.last_change = std::time::Instant::now();
+            self.silence = Silence::heard(now);
         }
         Ok(self.reader.as_ref().map(|r| r.read()))
+    }
+}
+
+/// Takes the events of [`run`] off the cycle: a thread (spawn it before the cycle's thread
+/// turns real-time, so that it does not inherit that) that hands each to `handle` and, on
+/// [`Event::Reconnecting`], removes the resources of dead processes (a dead-node scan takes
+/// tens of ms, which the cycle must never spend).
+pub struct EventThread {
+    queue: std::sync::Arc<crossbeam_queue::ArrayQueue<Event>>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl EventThread {
+    /// Starts the thread; it ends once `stop` is set and the queue is empty.
+    pub fn spawn(stop: &'static AtomicBool, mut handle: impl FnMut(&Event) + Send + 'static) -> Self {
+        let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(64));
+        let q = std::sync::Arc::clone(&queue);
+        let thread = std::thread::spawn(move || {
+            loop {
+                let done = stop.load(Ordering::Relaxed);
+                while let Some(ev) = q.pop() {
+                    handle(&ev);
+                    if matches!(ev, Event::Reconnecting) {
+                        services::cleanup_and_count_alive("");
+                    }
+                }
+                if done {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        Self { queue, thread }
+    }
+
+    /// Queues an event (from the cycle: no allocation, no lock; a full queue drops it).
+    pub fn push(&self, ev: Event) {
+        let _ = self.queue.push(ev);
+    }
+
+    /// Waits for the thread (after `stop` is set).
+    pub fn join(self) {
+        let _ = self.thread.join();
     }
 }
 
@@ -586,6 +661,25 @@ mod tests {
         period(&mut c, &mut hw, 1, command(0, 30_000, 5.0));
         assert_eq!(hw.driven.len(), 1);
         assert_eq!(c.counters.commands, 1);
+    }
+
+    #[test]
+    fn the_daemon_is_silent_only_for_the_time_this_process_was_awake_to_hear_it() {
+        let mut s = Silence::heard(0);
+        // Looking every period: silence grows with the clock.
+        for k in 1..=100u64 {
+            assert_eq!(s.look(k * 200_000), k * 200_000);
+        }
+        // The plant itself paused for 40 ms (a stall of the host): not the daemon's silence.
+        let t = 100 * 200_000 + 40_000_000;
+        assert_eq!(s.look(t), 100 * 200_000);
+        assert_eq!(s.look(t + 200_000), 101 * 200_000);
+        // A gap up to MAX_CATCH_UP_NS is no pause.
+        assert_eq!(
+            s.look(t + 200_000 + MAX_CATCH_UP_NS),
+            101 * 200_000 + MAX_CATCH_UP_NS
+        );
+        assert_eq!(Silence::heard(t).look(t + 200_000), 200_000);
     }
 
     #[test]

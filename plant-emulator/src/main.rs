@@ -7,7 +7,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use crossbeam_queue::ArrayQueue;
 use tracing::{error, info, warn};
 
 /// Emulates a motion stage (model, disturbances, seeded noise, fault injection) for a servo-daemon, over iceoryx2.
@@ -52,11 +51,9 @@ fn run(cli: &Cli) -> Result<(), String> {
         emulated::EmulatedStage::build(&config).map_err(|e| format!("{shown}: {e}"))?;
     let axis = &config.file.axis;
     let stop = servo_rt::signals::install();
-    // The cycle never logs: its events go through a queue to a thread that does (started
-    // before this thread turns real-time, so that it does not inherit that).
+    // The cycle never logs: its events go through a queue to a thread that does.
     let timeout_cycles = config.file.watchdog.command_timeout_cycles;
-    let events = std::sync::Arc::new(ArrayQueue::new(64));
-    let logger = spawn_event_log(std::sync::Arc::clone(&events), stop, timeout_cycles);
+    let events = adapter::EventThread::spawn(stop, move |ev| log_event(ev, timeout_cycles));
     let rt = servo_rt::thread::setup_current(servo_rt::RtRequest {
         cpu: config.file.realtime.cpu,
         priority: config.file.realtime.priority,
@@ -111,13 +108,11 @@ fn run(cli: &Cli) -> Result<(), String> {
         &mut link,
         timing,
         stop,
-        |ev| {
-            let _ = events.push(ev);
-        },
+        |ev| events.push(ev),
     )
     .map_err(|e| e.to_string());
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    let _ = logger.join();
+    events.join();
     let c = c?;
     info!(
         "plant-emulator: stopped: {} samples, {} commands ({} late), {} periods on the safe input, {} sync instants latched but not published in time, {} stalls past {} ms (taken as paused)",
@@ -132,31 +127,14 @@ fn run(cli: &Cli) -> Result<(), String> {
     Ok(())
 }
 
-fn spawn_event_log(
-    events: std::sync::Arc<ArrayQueue<adapter::Event>>,
-    stop: &'static std::sync::atomic::AtomicBool,
-    timeout_cycles: u64,
-) -> std::thread::JoinHandle<()> {
-    std::thread::spawn(move || {
-        loop {
-            let done = stop.load(std::sync::atomic::Ordering::Relaxed);
-            while let Some(ev) = events.pop() {
-                match ev {
-                    adapter::Event::CommandsLost { cycle } => warn!(
-                        "no command for cycle {cycle} within {timeout_cycles} cycles: safe input"
-                    ),
-                    adapter::Event::CommandsResumed { cycle } => {
-                        info!("commands from cycle {cycle}")
-                    }
-                    adapter::Event::Reconnecting => info!(
-                        "the daemon stopped commanding: looking for its command channel again"
-                    ),
-                }
-            }
-            if done {
-                return;
-            }
-            std::thread::sleep(std::time::Duration::from_millis(20));
+fn log_event(ev: &adapter::Event, timeout_cycles: u64) {
+    match ev {
+        adapter::Event::CommandsLost { cycle } => {
+            warn!("no command for cycle {cycle} within {timeout_cycles} cycles: safe input")
         }
-    })
+        adapter::Event::CommandsResumed { cycle } => info!("commands from cycle {cycle}"),
+        adapter::Event::Reconnecting => {
+            info!("the daemon stopped commanding: looking for its command channel again")
+        }
+    }
 }

@@ -245,3 +245,37 @@ fn a_daemon_stopped_mid_move_leaves_a_plant_that_keeps_its_clock() {
     assert_eq!(st["state"], "enabled", "{st}");
     assert!(st["missed_samples"].as_u64().unwrap() >= 50, "{st}");
 }
+
+#[test]
+fn a_stall_of_the_whole_host_is_not_a_lost_daemon() {
+    let _rt = realtime_turn();
+    let axis = axis("hoststall");
+    let stack = Stack::start(
+        &axis,
+        &ismc_daemon_config(&axis, RT, 250),
+        &wafer_plant_config(&axis, 100, ""),
+        &[],
+    );
+    command_ok(&axis, &["enable"]);
+    command_ok(&axis, &["move", "--to", "0.05", "--profile", "slow"]);
+    std::thread::sleep(Duration::from_millis(300));
+    // Both processes stop for 40 ms, twice the plant's command timeout, as both do when
+    // this VM stalls; the plant wakes first and finds no new command.
+    for _ in 0..3 {
+        signal(stack.daemon.pid(), "STOP");
+        signal(stack.plant.pid(), "STOP");
+        std::thread::sleep(Duration::from_millis(40));
+        signal(stack.plant.pid(), "CONT");
+        signal(stack.daemon.pid(), "CONT");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    let st = status(&axis, Duration::from_secs(5));
+    let plant_log = stack.plant.log_text();
+    stack.stop(&axis);
+    // The daemon was paused with the plant: the plant kept its channel, and the loop ran on.
+    assert!(
+        !plant_log.contains("looking for its command channel again"),
+        "{plant_log}"
+    );
+    assert_eq!(st["state"], "enabled", "{st}");
+}
