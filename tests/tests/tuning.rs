@@ -29,11 +29,30 @@ fn costs(rows: &serde_json::Value, verdict: &str) -> Vec<f64> {
 }
 
 #[test]
-fn tune_over_ipc_in_lockstep_lowers_the_cost_from_each_start_of_fig5() {
+fn tune_over_ipc_in_lockstep_reaches_the_least_cost_from_each_start_of_fig5_and_the_shipped_gains() {
     let _rt = realtime_turn();
     let axis = axis("tune");
     let stack = wafer_stack(&axis, "", true);
     let dir = &stack.dir;
+    // The least cost over Fig. 5's domain, from the default grid of simulated experiments.
+    let out = dir.join("grid");
+    let o = run(
+        "tuner-client",
+        &[
+            "sweep",
+            "--simulate",
+            "--starts",
+            "140,0.015",
+            "--iterations",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let grid: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    let least = grid["grid_min"]["cost"].as_f64().unwrap();
     let model = control::models::seed000();
     let limit = control::ismc::stability::boundary_layer_gain_limit(
         &model.plant(),
@@ -45,11 +64,10 @@ fn tune_over_ipc_in_lockstep_lowers_the_cost_from_each_start_of_fig5() {
     .unwrap()
     .unwrap()
     .max_kappa_over_eps;
-    let mut best_of_all = f64::INFINITY;
-    for start in ["20,0.015", "140,0.015", "20,0.002", "140,0.002"] {
+    for start in ["20,0.015", "140,0.015", "20,0.002", "140,0.002", "40,0.02"] {
         let live = json(
             &axis,
-            &["tune", "--from", start, "--iterations", "15", "--reset-law"],
+            &["tune", "--from", start, "--iterations", "40", "--reset-law"],
         );
         let sim = json(
             &axis,
@@ -57,10 +75,10 @@ fn tune_over_ipc_in_lockstep_lowers_the_cost_from_each_start_of_fig5() {
         );
         let rows = &live["iterations"];
         eprintln!(
-            "from {start}: best {} (first J {}, simulation {})",
+            "from {start}: best {} (first J {}, simulation {}), the grid's least {least:e}",
             live["best"], rows[0]["cost"], sim["iterations"][0]["cost"]
         );
-        assert_eq!(rows.as_array().unwrap().len(), 15);
+        assert_eq!(rows.as_array().unwrap().len(), 40);
         // With the law reset before each experiment, the experiment over IPC is the simulated
         // one but for the noise (another stretch of the same seeded sequence) and the stage's
         // last nanometres of settling. Past the boundary-layer stability limit the loop
@@ -84,11 +102,11 @@ fn tune_over_ipc_in_lockstep_lowers_the_cost_from_each_start_of_fig5() {
             accepted.windows(2).all(|w| w[1] < w[0]),
             "{start}: accepted costs must fall: {accepted:?}"
         );
+        let best = live["best"]["cost"].as_f64().unwrap();
         assert!(
-            accepted.len() >= 2,
-            "{start}: no step was ever accepted: {accepted:?}"
+            best <= 1.05 * least,
+            "{start}: ended at J {best:e}, the grid's least is {least:e}"
         );
-        best_of_all = best_of_all.min(*accepted.last().unwrap());
         // Every experiment ran with its own gains version, one after the other.
         let versions: Vec<u64> = rows
             .as_array()
@@ -104,28 +122,6 @@ fn tune_over_ipc_in_lockstep_lowers_the_cost_from_each_start_of_fig5() {
     }
     let st = status(&axis, Duration::from_secs(5));
     assert_eq!(st["state"], "enabled", "{st}");
-    // The least cost over Fig. 5's domain, from a grid of simulated experiments: the tuner
-    // over IPC gets there (to within the grid's resolution) from at least one start.
-    let out = dir.join("grid");
-    let o = run(
-        "tuner-client",
-        &[
-            "sweep",
-            "--simulate",
-            "--starts",
-            "140,0.015",
-            "--iterations",
-            "1",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let grid: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
-    let least = grid["grid_min"]["cost"].as_f64().unwrap();
-    eprintln!("best over IPC {best_of_all:e}, least on the simulated grid {least:e}");
-    assert!(best_of_all < 1.2 * least, "{best_of_all} vs {least}");
 }
 
 #[test]

@@ -94,16 +94,16 @@ enum Command {
     /// (seed 000, Fig. 5): a PNG contour, CSV and JSON in DIR.
     Sweep {
         /// κ grid A:B:N, N.
-        #[arg(long, default_value = "0:150:16")]
+        #[arg(long, default_value = sweep::KAPPA_GRID)]
         kappa: String,
         /// ε grid A:B:N, m/s.
-        #[arg(long, default_value = "0.001:0.02:12")]
+        #[arg(long, default_value = sweep::EPS_GRID)]
         eps: String,
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
         /// Starting points KAPPA,EPS of the tuning paths.
-        #[arg(long, num_args = 1.., default_values = ["20,0.015", "140,0.015", "20,0.002", "140,0.002"])]
+        #[arg(long, num_args = 1.., default_values = sweep::FIG5_STARTS)]
         starts: Vec<String>,
         /// Iterations per path.
         #[arg(long, default_value_t = 15)]
@@ -397,9 +397,9 @@ fn tune(
         |r| {
             pb.set_message(format!(
                 "κ {:.2} ε {:.5} J {:.4e}",
-                r.it.tried.kappa(),
-                r.it.tried.eps(),
-                r.it.cost
+                r.tried.kappa(),
+                r.tried.eps(),
+                r.cost
             ));
             pb.inc(1);
         },
@@ -409,7 +409,7 @@ fn tune(
     let left = if setup.simulate {
         None
     } else {
-        let b = best.it.tried;
+        let b = best.tried;
         Some(Axis::connect(axis_name)?.gains(GainsRequest::set(b.kappa(), b.eps()), &mut idle)?)
     };
     if json {
@@ -420,7 +420,7 @@ fn tune(
                 "experiments": where_,
                 "config": cfg,
                 "iterations": rows,
-                "best": {"kappa": best.it.tried.kappa(), "eps": best.it.tried.eps(), "cost": best.it.cost},
+                "best": {"kappa": best.tried.kappa(), "eps": best.tried.eps(), "cost": best.cost},
                 "left_in_force_version": left.map(|r| r.version),
             })
         );

@@ -86,21 +86,21 @@ pub fn fig5(
         // Accepted gains as a line, rejected tries as dots, × the start, ○ the best.
         let accepted: Vec<(f64, f64)> = p
             .iter()
-            .filter(|r| r.it.verdict == Verdict::Accepted)
-            .map(|r| (r.it.tried.kappa(), r.it.tried.eps()))
+            .filter(|r| r.verdict == Verdict::Accepted)
+            .map(|r| (r.tried.kappa(), r.tried.eps()))
             .collect();
         chart.draw_series(LineSeries::new(accepted.clone(), WHITE.stroke_width(2)))?;
         chart.draw_series(
             p.iter()
-                .filter(|r| r.it.verdict == Verdict::Rejected)
-                .map(|r| Circle::new((r.it.tried.kappa(), r.it.tried.eps()), 2, WHITE.filled())),
+                .filter(|r| r.verdict == Verdict::Rejected)
+                .map(|r| Circle::new((r.tried.kappa(), r.tried.eps()), 2, WHITE.filled())),
         )?;
         if let Some(&start) = accepted.first() {
             chart.draw_series(std::iter::once(Cross::new(start, 8, WHITE.stroke_width(3))))?;
         }
         if let Some(b) = best(p) {
             chart.draw_series(std::iter::once(Circle::new(
-                (b.it.tried.kappa(), b.it.tried.eps()),
+                (b.tried.kappa(), b.tried.eps()),
                 7,
                 WHITE.stroke_width(3),
             )))?;

@@ -12,6 +12,13 @@ use crate::experiment::{Experiment, LawKnowledge};
 use crate::plot::{Grid, fig5};
 use crate::tuning::{Row, Tuning, best, tune};
 
+/// Fig. 5's grid: κ, N, and ε, m/s, as `A:B:N`.
+pub const KAPPA_GRID: &str = "0:150:16";
+/// See [`KAPPA_GRID`].
+pub const EPS_GRID: &str = "0.001:0.02:12";
+/// Fig. 5's four starting points, `KAPPA,EPS`.
+pub const FIG5_STARTS: [&str; 4] = ["20,0.015", "140,0.015", "20,0.002", "140,0.002"];
+
 /// `A:B:N`: N values from A to B, evenly spaced.
 pub fn parse_range(s: &str) -> Result<Vec<f64>, String> {
     let parts: Vec<&str> = s.split(':').collect();
@@ -147,9 +154,9 @@ fn tuning_paths(
             |r| {
                 pb.set_message(format!(
                     "κ {:.1} ε {:.4} J {:.3e}",
-                    r.it.tried.kappa(),
-                    r.it.tried.eps(),
-                    r.it.cost
+                    r.tried.kappa(),
+                    r.tried.eps(),
+                    r.cost
                 ));
                 pb.inc(1);
             },
@@ -178,13 +185,13 @@ fn paths_csv(paths: &[Vec<Row>]) -> String {
             let _ = writeln!(
                 csv,
                 "{p},{},{},{},{:e},{:?},{},{}",
-                r.it.k,
-                r.it.tried.kappa(),
-                r.it.tried.eps(),
-                r.it.cost,
-                r.it.verdict,
-                r.it.next.kappa(),
-                r.it.next.eps()
+                r.k,
+                r.tried.kappa(),
+                r.tried.eps(),
+                r.cost,
+                r.verdict,
+                r.next.kappa(),
+                r.next.eps()
             );
         }
     }
@@ -208,8 +215,8 @@ fn summary_json(
         "paths": paths.iter().map(|p| {
             let b = best(p);
             serde_json::json!({
-                "start": {"kappa": p[0].it.tried.kappa(), "eps": p[0].it.tried.eps()},
-                "end": b.map(|b| serde_json::json!({"kappa": b.it.tried.kappa(), "eps": b.it.tried.eps(), "cost": b.it.cost})),
+                "start": {"kappa": p[0].tried.kappa(), "eps": p[0].tried.eps()},
+                "end": b.map(|b| serde_json::json!({"kappa": b.tried.kappa(), "eps": b.tried.eps(), "cost": b.cost})),
                 "iterations": p,
             })
         }).collect::<Vec<_>>(),
@@ -236,11 +243,11 @@ fn print_summary(sweep: &Sweep, cost: &[Vec<f64>], paths: &[Vec<Row>], where_: &
         if let Some(b) = best(p) {
             println!(
                 "path from κ = {}, ε = {}: best κ = {:.2}, ε = {:.5}, J = {:.4e} after {} iterations",
-                p[0].it.tried.kappa(),
-                p[0].it.tried.eps(),
-                b.it.tried.kappa(),
-                b.it.tried.eps(),
-                b.it.cost,
+                p[0].tried.kappa(),
+                p[0].tried.eps(),
+                b.tried.kappa(),
+                b.tried.eps(),
+                b.cost,
                 p.len()
             );
         }
