@@ -182,10 +182,22 @@ fn sweep_over_ipc_writes_the_grid_the_paths_and_the_picture() {
 }
 
 #[test]
-fn offline_on_the_recording_of_a_realtime_session_gives_the_live_updates_bit_for_bit() {
+fn a_stall_injected_in_a_realtime_session_repeats_its_experiment_and_offline_gives_the_live_table() {
     let _rt = realtime_turn();
     let axis = axis("offline");
-    let stack = wafer_stack(&axis, RT, false);
+    // The emulator drops 25 samples (5 ms) twice during the second experiment's move (its
+    // gains take effect near cycle 9,800, its move runs from about 12,300 to 14,600): the
+    // plant holds a force the loop no longer updates. (At rest the held force is the one the
+    // law would command: a drop there disturbs nothing, and the experiment rightly counts.)
+    let drop = "[[fault]]\nkind = \"drop\"\nfrom_cycle = 12900\ncycles = 25\n\
+                [[fault]]\nkind = \"drop\"\nfrom_cycle = 14000\ncycles = 25\n";
+    let stack = Stack::start(
+        &axis,
+        &ismc_daemon_config(&axis, RT, 250),
+        &braked(wafer_plant_config(&axis, 100, drop)),
+        &[],
+    );
+    command_ok(&axis, &["enable"]);
     let dir = &stack.dir;
     let file = dir.join("session.mcap");
     let mut rec = start_recorder(
@@ -194,14 +206,37 @@ fn offline_on_the_recording_of_a_realtime_session_gives_the_live_updates_bit_for
         &file,
         &["--daemon-config", dir.join("servo.toml").to_str().unwrap()],
     );
-    let live = json(&axis, &["tune", "--from", "100,0.005", "--iterations", "3"]);
+    let o = run(
+        "tuner-client",
+        &[
+            "--axis",
+            &axis,
+            "tune",
+            "--from",
+            "100,0.005",
+            "--iterations",
+            "3",
+            "--json",
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let live: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    // The injected stall's experiment (and any the VM's stalls disturbed) was run again.
+    assert!(
+        stderr.contains("tuner-client: repeating the experiment: "),
+        "the disturbed experiment was repeated: {stderr}"
+    );
     assert_eq!(
         rec.terminate(Duration::from_secs(10)),
         Some(0),
         "{}",
         rec.log_text()
     );
-    let offline = json(&axis, &["offline", file.to_str().unwrap()]);
+    let o = run("tuner-client", &["offline", file.to_str().unwrap(), "--json"]);
+    let offline_stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{offline_stderr}");
+    let offline: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     eprintln!(
         "live {}\noffline {}",
         live["iterations"], offline["iterations"]
