@@ -79,7 +79,7 @@ pub enum IpcError {
     },
     /// The shared memory of the service belongs to another user.
     #[error(
-        "service {service}: this user may not open the axis's shared memory (it belongs to the stack's service user); run as that user, see deploy/HOST.md, \"The service user\""
+        "service {service}: this user may not open the axis's shared memory (it belongs to the stack's service user); run as that user, see deploy/HOST.md, \"Who may touch the shared memory\""
     )]
     PermissionDenied {
         /// Service name.
@@ -752,14 +752,25 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
         .name(&nn)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| match e {
-            iceoryx2::node::NodeCreationFailure::InsufficientPermissions => {
+        .map_err(|e| {
+            let denied = matches!(e, iceoryx2::node::NodeCreationFailure::InsufficientPermissions)
+                || may_not_enter_the_root();
+            if denied {
                 IpcError::PermissionDenied {
                     service: format!("node {name}"),
                 }
+            } else {
+                IpcError::other(&format!("node {name}"), e)
             }
-            e => IpcError::other(&format!("node {name}"), e),
         })
+}
+
+/// Whether this user may not list iceoryx2's directory of nodes: iceoryx2 then fails a node
+/// with an `InternalError`, which says nothing of the cause.
+fn may_not_enter_the_root() -> bool {
+    let root = Config::global_config().global.root_path().to_string();
+    std::fs::read_dir(std::path::Path::new(&root).join("nodes"))
+        .is_err_and(|e| e.kind() == std::io::ErrorKind::PermissionDenied)
 }
 
 /// Removes the stale resources of dead processes and reports how many live nodes carry

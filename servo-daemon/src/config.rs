@@ -205,6 +205,32 @@ pub struct GainsRefused {
     pub key: &'static str,
     /// Why.
     pub why: String,
+    /// Inside the envelope but past the κ/ε stability bound: a live set may override it.
+    pub past_bound: bool,
+}
+
+impl GainsRefused {
+    /// The answer to a live `gains set`: short enough for the reply's 120 bytes, so that
+    /// the operator reads the reason and what to do whole.
+    pub fn reply(&self) -> String {
+        if self.past_bound {
+            format!("refused: {}; --past-stability-limit overrides", self.why)
+        } else {
+            format!("refused: {}; the running gains stay", self.why)
+        }
+    }
+
+    /// The same reason for a config file, which has no override.
+    pub fn in_config(&self) -> String {
+        if self.past_bound {
+            format!(
+                "{}: the loop would chatter (raise gain_envelope.kappa_over_eps_margin to allow it)",
+                self.why
+            )
+        } else {
+            self.why.clone()
+        }
+    }
 }
 
 impl Config {
@@ -227,7 +253,13 @@ impl GainEnvelope {
         eps: f64,
         bound: StabilityBound,
     ) -> Result<IsmcGains, GainsRefused> {
-        let refuse = |key, why| Err(GainsRefused { key, why });
+        let refuse = |key, why| {
+            Err(GainsRefused {
+                key,
+                why,
+                past_bound: false,
+            })
+        };
         // The law's rule first: "NaN is outside the envelope" would hide what is wrong.
         let gains = IsmcGains::new(kappa, eps).map_err(|e| GainsRefused {
             key: if kappa.is_finite() && kappa >= 0.0 {
@@ -236,6 +268,7 @@ impl GainEnvelope {
                 "kappa"
             },
             why: e.to_string(),
+            past_bound: false,
         })?;
         if !(self.kappa_min..=self.kappa_max).contains(&kappa) {
             return refuse(
@@ -261,15 +294,17 @@ impl GainEnvelope {
         }
         if let Some(max) = self.kappa_over_eps_max() {
             if bound == StabilityBound::Enforce && kappa / eps > max {
-                return refuse(
-                    "kappa",
-                    format!(
-                        "kappa/eps {} N·s/m is past the stability bound {} ({} × the model's limit); the loop would chatter (--past-stability-limit to set it anyway)",
-                        short((kappa / eps).round()),
-                        short(max.round()),
+                return Err(GainsRefused {
+                    key: "kappa",
+                    // Three figures: the reason must fit a reply (see `GainsRefused::reply`).
+                    why: format!(
+                        "kappa/eps {:.2e} is past the stability bound {:.0} ({}x the limit)",
+                        kappa / eps,
+                        max,
                         short(self.kappa_over_eps_margin)
                     ),
-                );
+                    past_bound: true,
+                });
             }
         }
         Ok(gains)
@@ -478,7 +513,7 @@ pub fn parse(text: &str, shown: &str, dir: &Path) -> Result<Config, ConfigError>
                     .map_err(|e| bad("model.file", format!("the κ/ε stability limit: {e}")))?;
             file.gain_envelope
                 .check(spec.kappa, spec.eps, StabilityBound::Enforce)
-                .map_err(|e| bad(&format!("law.{}", e.key), e.why))?;
+                .map_err(|e| bad(&format!("law.{}", e.key), e.in_config()))?;
             let law = file
                 .law
                 .build(model.period_s(), Some(&model))
@@ -735,11 +770,25 @@ mod tests {
         let limit = env.kappa_over_eps_limit.expect("the model's limit");
         assert!((limit - 23_146.12).abs() < 1.0, "BDF2 limit {limit}");
         let e = env.check(500.0, 1e-4, StabilityBound::Enforce).unwrap_err();
+        assert_eq!(
+            e.reply(),
+            "refused: kappa/eps 5.00e6 is past the stability bound 185169 (8x the limit); --past-stability-limit overrides"
+        );
+        // The reply's 120-byte text holds it whole, also with a longer bound and margin.
+        let wide = GainEnvelope {
+            eps_min: 1e-12,
+            kappa_over_eps_margin: 7.5,
+            kappa_over_eps_limit: Some(1e9),
+            ..env
+        };
+        let e = wide.check(500.0, 1e-8, StabilityBound::Enforce).unwrap_err();
+        assert!(e.reply().len() <= 120, "{}: {}", e.reply().len(), e.reply());
+        let text = shipped().replace("kappa = 40.0", "kappa = 500.0");
+        let text = text.replace("eps = 0.02", "eps = 0.0001");
+        let at_load = parse_text(&text).unwrap_err().to_string();
         assert!(
-            e.why
-                .contains("kappa/eps 5e6 N·s/m is past the stability bound 185169 (8 ×"),
-            "{}",
-            e.why
+            at_load.contains("raise gain_envelope.kappa_over_eps_margin"),
+            "{at_load}"
         );
         let g = env.check(500.0, 1e-4, StabilityBound::Override).unwrap();
         assert!(env.past_bound(&g));

@@ -182,11 +182,7 @@ fn handle_gains(
                 let in_force = submit(shared, seq, LoopRequest::GetGains)
                     .ok()
                     .map(|r| r.gains);
-                return answer(
-                    false,
-                    in_force,
-                    &format!("refused: {why}; the running gains stay"),
-                );
+                return answer(false, in_force, &why.reply());
             }
         },
     };

@@ -552,6 +552,24 @@ pub fn on_the_plants_grid(a: &EncoderSample, b: &EncoderSample, period_ns: u64) 
     dt == dc * period_ns || (dc == 1 && dt > period_ns + 1_000_000)
 }
 
+/// The periods from the one sample `from` first shows to the one sample `to` first shows
+/// (indices into `samples`, in order): exact where the plant published every period; where
+/// it latched periods it could not publish (a stall of its own), the range they leave open.
+pub fn periods_between(
+    samples: &[EncoderSample],
+    from: usize,
+    to: usize,
+) -> std::ops::RangeInclusive<u64> {
+    let after_previous = |i: usize| {
+        if i == 0 {
+            samples[0].cycle
+        } else {
+            samples[i - 1].cycle + 1
+        }
+    };
+    (after_previous(to) - samples[from].cycle)..=(samples[to].cycle - after_previous(from))
+}
+
 /// The sync instants a plant-emulator latched but could not publish in time (its exit line,
 /// in `log`): the gaps its encoder stream has by design.
 pub fn plant_unpublished(log: &str) -> u64 {

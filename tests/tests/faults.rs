@@ -137,11 +137,10 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
         .rposition(|s| s.applied_force_n != last.applied_force_n)
         .expect("forces changed during the move")
         + 1;
-    let held_periods = first.cycle - samples[held_from].cycle;
-    assert_eq!(
-        held_periods,
-        timeout_cycles + 1,
-        "the last force was held for {held_periods} periods"
+    let held_periods = periods_between(&samples, held_from, first_free);
+    assert!(
+        held_periods.contains(&(timeout_cycles + 1)),
+        "the last force was held for {held_periods:?} periods"
     );
     assert!(plant.log_text().contains("safe input"));
 
@@ -440,5 +439,33 @@ fn invalid_config_keys_each_give_one_clear_line_and_a_nonzero_exit() {
                 "melt",
             ),
         ],
+    );
+}
+
+#[test]
+fn a_user_without_access_to_the_shared_memory_is_told_so_in_one_line() {
+    // iceoryx2's directory exists (this process, root, makes a node in it), owned by root and
+    // closed to others as on any deployment; the tester's user is `nobody`.
+    let _node = ipc_types::services::node("faults-permission-probe").expect("a node as root");
+    let dir = scratch(&axis("nobody"));
+    let exe = dir.join("tuner-client");
+    std::fs::copy(bin("tuner-client"), &exe).expect("copy the client");
+    use std::os::unix::fs::PermissionsExt;
+    for p in [&dir, &exe] {
+        std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    let out = std::process::Command::new("setpriv")
+        .args(["--reuid=nobody", "--regid=nogroup", "--clear-groups"])
+        .arg(&exe)
+        .args(["--axis", "wafer-x", "status"])
+        .output()
+        .expect("setpriv (util-linux)");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+    assert!(
+        err.contains("this user may not open the axis's shared memory")
+            && err.contains("deploy/HOST.md, \"Who may touch the shared memory\""),
+        "{err}"
     );
 }

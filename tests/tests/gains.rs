@@ -144,7 +144,12 @@ fn gains_set_takes_effect_at_a_cycle_boundary_and_bad_gains_are_refused() {
     // Far past the κ/ε stability bound: refused, unless asked for; the status says so.
     let far = ["gains", "set", "--kappa", "500", "--eps", "1e-4"];
     let (ok, text) = tuner(&axis, &far);
-    assert!(!ok && text.contains("past the stability bound"), "{text}");
+    assert!(
+        !ok && text.contains("past the stability bound")
+            && text.contains("--past-stability-limit overrides")
+            && !text.contains("(cut:"),
+        "the reason and the override reach the operator whole: {text}"
+    );
     let (ok, text) = tuner(&axis, &[&far[..], &["--past-stability-limit"]].concat());
     assert!(
         ok && text.contains("PAST the κ/ε stability bound"),

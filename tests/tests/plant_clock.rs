@@ -230,10 +230,10 @@ fn a_daemon_stopped_mid_move_leaves_a_plant_that_keeps_its_clock() {
         .rposition(|s| s.applied_force_n != held)
         .expect("forces changed during the move")
         + 1;
-    assert_eq!(
-        samples[lost].cycle - samples[held_from].cycle,
-        timeout_cycles + 1,
-        "the held force lasted the timeout"
+    let held_periods = periods_between(&samples, held_from, lost);
+    assert!(
+        held_periods.contains(&(timeout_cycles + 1)),
+        "the held force lasted the timeout, not {held_periods:?} periods"
     );
     assert_eq!(samples[lost].applied_force_n, 0.0);
     let resumed = samples[lost..]
