@@ -186,6 +186,13 @@ pub fn cut(
         .first()
         .ok_or(CutError::Incomplete("no trace samples"))?;
     let idle_profile = first.profile_start_cycle;
+    // Without a move the gains were never an experiment (the best gains left in force at the
+    // end of a session): that, not what the host did to them, is what to say.
+    if samples.iter().all(|s| s.profile_start_cycle == idle_profile) {
+        return Err(CutError::Incomplete(
+            "no move started after the gains took effect",
+        ));
+    }
     // Where the move starts (its profile's start cycle appears), has moved, and is at rest.
     let (mut started, mut moved, mut end) = (false, false, None);
     let mut force_error = ForceError::new(&shape);
@@ -418,6 +425,16 @@ mod tests {
         ));
         assert_eq!(
             cut(&samples[..100], gains, 7, n),
+            Err(CutError::Incomplete(
+                "no move started after the gains took effect"
+            ))
+        );
+        // Gains left in force at the end of a session, the host stalling under them: still
+        // not an experiment, rather than a disturbed one.
+        let mut last = samples[..100].to_vec();
+        last[50].flags |= trace_flags::BAD_SAMPLE;
+        assert_eq!(
+            cut(&last, gains, 7, n),
             Err(CutError::Incomplete(
                 "no move started after the gains took effect"
             ))
