@@ -89,9 +89,13 @@ pub struct Shape {
     /// plant held the one before (`None` in lockstep, where the plant waits for it).
     pub late_after_ns: Option<u64>,
     /// The force impulse, N·s, that commands not applied as computed may leave the plant
-    /// with: 0.01 % of the move's momentum, m·v.
+    /// with: [`FORCE_ERROR_OF_MOMENTUM`] of the move's momentum, m·v.
     pub force_error_limit_ns: f64,
 }
+
+/// The share of the move's momentum that commands not applied as computed may add up to
+/// before an experiment no longer counts.
+pub const FORCE_ERROR_OF_MOMENTUM: f64 = 1e-4;
 
 impl Shape {
     /// The shape of `exp` on a loop of sample time `period_s` driving a stage of `mass_kg`;
@@ -102,7 +106,7 @@ impl Shape {
             window_len: exp.window_samples(period_s),
             period_s,
             late_after_ns: (!plant_waits).then(|| (period_s * 1e9).round() as u64),
-            force_error_limit_ns: 1e-4 * mass_kg * exp.limits.velocity_mps,
+            force_error_limit_ns: FORCE_ERROR_OF_MOMENTUM * mass_kg * exp.limits.velocity_mps,
         }
     }
 }
@@ -159,10 +163,11 @@ impl ForceError {
         self.sum_ns += error_n * self.period_s;
         if self.sum_ns > self.limit_ns {
             return Err(format!(
-                "cycle {}: commands not applied as computed (missed or late) left the plant with {:.2} mN·s the law did not command, past the {:.2} mN·s allowed (0.01 % of the move's momentum)",
+                "cycle {}: commands not applied as computed (missed or late) left the plant with {:.2} mN·s the law did not command, past the {:.2} mN·s allowed ({} % of the move's momentum)",
                 s.cycle,
                 self.sum_ns * 1e3,
-                self.limit_ns * 1e3
+                self.limit_ns * 1e3,
+                FORCE_ERROR_OF_MOMENTUM * 100.0
             ));
         }
         Ok(())
