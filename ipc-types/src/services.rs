@@ -753,8 +753,10 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| {
-            let denied = matches!(e, iceoryx2::node::NodeCreationFailure::InsufficientPermissions)
-                || may_not_enter_the_root();
+            let denied = matches!(
+                e,
+                iceoryx2::node::NodeCreationFailure::InsufficientPermissions
+            ) || may_not_enter_the_root();
             if denied {
                 IpcError::PermissionDenied {
                     service: format!("node {name}"),

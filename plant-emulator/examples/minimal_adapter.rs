@@ -12,7 +12,9 @@
 use std::time::Duration;
 
 use ipc_types::{AxisPorts, services};
-use plant_emulator::adapter::{self, CommandLink, EventThread, Hardware, Pace, PassThrough, Timing};
+use plant_emulator::adapter::{
+    self, CommandLink, EventThread, Hardware, Pace, PassThrough, Timing,
+};
 
 /// Your I/O: an encoder latched at each sync instant, an amplifier driven between them.
 struct Mass {

@@ -374,7 +374,10 @@ pub struct EventThread {
 
 impl EventThread {
     /// Starts the thread; it ends once `stop` is set and the queue is empty.
-    pub fn spawn(stop: &'static AtomicBool, mut handle: impl FnMut(&Event) + Send + 'static) -> Self {
+    pub fn spawn(
+        stop: &'static AtomicBool,
+        mut handle: impl FnMut(&Event) + Send + 'static,
+    ) -> Self {
         let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(64));
         let q = std::sync::Arc::clone(&queue);
         let thread = std::thread::spawn(move || {

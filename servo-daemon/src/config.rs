@@ -781,7 +781,9 @@ mod tests {
             kappa_over_eps_limit: Some(1e9),
             ..env
         };
-        let e = wide.check(500.0, 1e-8, StabilityBound::Enforce).unwrap_err();
+        let e = wide
+            .check(500.0, 1e-8, StabilityBound::Enforce)
+            .unwrap_err();
         assert!(e.reply().len() <= 120, "{}: {}", e.reply().len(), e.reply());
         let text = shipped().replace("kappa = 40.0", "kappa = 500.0");
         let text = text.replace("eps = 0.02", "eps = 0.0001");

@@ -29,7 +29,8 @@ fn costs(rows: &serde_json::Value, verdict: &str) -> Vec<f64> {
 }
 
 #[test]
-fn tune_over_ipc_in_lockstep_reaches_the_least_cost_from_each_start_of_fig5_and_the_shipped_gains() {
+fn tune_over_ipc_in_lockstep_reaches_the_least_cost_from_each_start_of_fig5_and_the_shipped_gains()
+{
     let _rt = realtime_turn();
     let axis = axis("tune");
     let stack = wafer_stack(&axis, "", true);
@@ -182,7 +183,8 @@ fn sweep_over_ipc_writes_the_grid_the_paths_and_the_picture() {
 }
 
 #[test]
-fn a_stall_injected_in_a_realtime_session_repeats_its_experiment_and_offline_gives_the_live_table() {
+fn a_stall_injected_in_a_realtime_session_repeats_its_experiment_and_offline_gives_the_live_table()
+{
     let _rt = realtime_turn();
     let axis = axis("offline");
     // The emulator drops 25 samples (5 ms) twice during the second experiment's move (its
@@ -233,7 +235,10 @@ fn a_stall_injected_in_a_realtime_session_repeats_its_experiment_and_offline_giv
         "{}",
         rec.log_text()
     );
-    let o = run("tuner-client", &["offline", file.to_str().unwrap(), "--json"]);
+    let o = run(
+        "tuner-client",
+        &["offline", file.to_str().unwrap(), "--json"],
+    );
     let offline_stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{offline_stderr}");
     let offline: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");

@@ -193,7 +193,10 @@ pub fn cut(
     let idle_profile = first.profile_start_cycle;
     // Without a move the gains were never an experiment (the best gains left in force at the
     // end of a session): that, not what the host did to them, is what to say.
-    if samples.iter().all(|s| s.profile_start_cycle == idle_profile) {
+    if samples
+        .iter()
+        .all(|s| s.profile_start_cycle == idle_profile)
+    {
         return Err(CutError::Incomplete(
             "no move started after the gains took effect",
         ));

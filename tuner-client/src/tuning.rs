@@ -155,9 +155,18 @@ impl Tuning {
             first_cycle: m.first_cycle,
         };
         let Some(scan) = self.scan.as_mut() else {
-            let it = self.tuner.observe(m.gains, m.window_error(), self.gradients(m));
+            let it = self
+                .tuner
+                .observe(m.gains, m.window_error(), self.gradients(m));
             let step = it.kind.into();
-            return row(it.verdict, it.next, step, Some(it.beta), Some(it.condition), it.cost);
+            return row(
+                it.verdict,
+                it.next,
+                step,
+                Some(it.beta),
+                Some(it.condition),
+                it.cost,
+            );
         };
         if k == 0 {
             // Along the edge of stability; without one, along the start's own ratio.
@@ -189,7 +198,14 @@ impl Tuning {
         self.scan = None;
         let b = self.best.take().expect("the first experiment set it");
         let it = self.tuner.observe(b.gains, &b.e, b.grads);
-        row(verdict, it.next, it.kind.into(), Some(it.beta), Some(it.condition), cost)
+        row(
+            verdict,
+            it.next,
+            it.kind.into(),
+            Some(it.beta),
+            Some(it.condition),
+            cost,
+        )
     }
 }
 
@@ -301,14 +317,19 @@ mod tests {
 
     #[test]
     fn every_start_of_fig5_and_the_shipped_gains_end_within_5_percent_of_the_least_cost_on_the_grid()
-    {
+     {
         let knowledge = LawKnowledge::shipped();
         let mut sim = Simulated {
             knowledge: knowledge.clone(),
             exp: WaferExchange::default(),
         };
         let cost = |sim: &mut Simulated, g| -> f64 {
-            sim.run(g).unwrap().window_error().iter().map(|x| x * x).sum()
+            sim.run(g)
+                .unwrap()
+                .window_error()
+                .iter()
+                .map(|x| x * x)
+                .sum()
         };
         let mut least = f64::INFINITY;
         for k in crate::sweep::parse_range(crate::sweep::KAPPA_GRID).unwrap() {
@@ -333,8 +354,14 @@ mod tests {
             );
             // The scan came first, then only Gauss-Newton steps.
             let steps: Vec<Step> = rows.iter().map(|r| r.step).collect();
-            assert!(steps[..SCAN_POINTS].iter().all(|s| *s == Step::Scan), "{steps:?}");
-            assert!(steps[SCAN_POINTS..].iter().all(|s| *s != Step::Scan), "{steps:?}");
+            assert!(
+                steps[..SCAN_POINTS].iter().all(|s| *s == Step::Scan),
+                "{steps:?}"
+            );
+            assert!(
+                steps[SCAN_POINTS..].iter().all(|s| *s != Step::Scan),
+                "{steps:?}"
+            );
         }
     }
 
