@@ -9,6 +9,8 @@
 
 use iceoryx2::node::NodeView;
 use iceoryx2::port::client::Client;
+use iceoryx2::port::listener::{Listener, ListenerCreateError};
+use iceoryx2::port::notifier::{Notifier, NotifierCreateError};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
 use iceoryx2::port::subscriber::Subscriber;
@@ -260,6 +262,10 @@ port_error! {
         "it already has a writer (another servo-daemon?)";
     ReaderCreateError => ReaderCreateError::ExceedsMaxSupportedReaders,
         "it already has all the readers it allows";
+    NotifierCreateError => NotifierCreateError::ExceedsMaxSupportedNotifiers,
+        "it already has all the notifiers it allows (is another plant side running on this axis?)";
+    ListenerCreateError => ListenerCreateError::ExceedsMaxSupportedListeners,
+        "it already has all the listeners it allows";
 }
 
 fn port_err(name: &str, e: impl PortError) -> IpcError {
@@ -341,6 +347,15 @@ impl<'a> AxisPorts<'a> {
     /// Plant → daemon: [`EncoderSample`].
     pub fn encoder(&self) -> Stream<'a, EncoderSample> {
         self.stream(Topic::Encoder)
+    }
+
+    /// Plant → daemon: the event raised after each [`EncoderSample`] (an event service of the
+    /// encoder's name), so a loop can block until a sample comes instead of polling for it.
+    pub fn encoder_ready(&self) -> Ready<'a> {
+        Ready {
+            ports: *self,
+            topic: Topic::Encoder,
+        }
     }
 
     /// Host → daemon: [`SetpointSample`].
@@ -480,6 +495,53 @@ impl<T: std::fmt::Debug + ZeroCopySend + 'static> Stream<'_, T> {
         self.factory()?
             .subscriber_builder()
             .buffer_size(buffer.clamp(1, caps(self.topic).max_buffer))
+            .create()
+            .map_err(|e| port_err(&self.topic.service_name(self.ports.axis), e))
+    }
+}
+
+/// The event beside a stream: its publisher notifies after each sample.
+pub struct Ready<'a> {
+    ports: AxisPorts<'a>,
+    topic: Topic,
+}
+
+impl Ready<'_> {
+    fn factory(&self) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+        let (name, sn) = self.ports.names(self.topic)?;
+        let res = self
+            .ports
+            .node
+            .service_builder(&sn)
+            .event()
+            .max_notifiers(2)
+            .max_listeners(8)
+            .max_nodes(32)
+            .open_or_create_with_attributes(&verifier(&name, self.ports.protocol)?);
+        res.map_err(|e| {
+            use iceoryx2::service::builder::event::{EventCreateError as C, EventOpenError as O, EventOpenOrCreateError as E};
+            let mismatch = matches!(e, E::EventOpenError(O::IncompatibleAttributes));
+            let denied = matches!(
+                e,
+                E::EventOpenError(O::InsufficientPermissions)
+                    | E::EventCreateError(C::InsufficientPermissions)
+            );
+            open_err(name, &sn, MessagingPattern::Event, self.ports.protocol, e, mismatch, denied)
+        })
+    }
+
+    /// The publisher's side.
+    pub fn notifier(&self) -> Result<Notifier<ipc::Service>, IpcError> {
+        self.factory()?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err(&self.topic.service_name(self.ports.axis), e))
+    }
+
+    /// A reader's side.
+    pub fn listener(&self) -> Result<Listener<ipc::Service>, IpcError> {
+        self.factory()?
+            .listener_builder()
             .create()
             .map_err(|e| port_err(&self.topic.service_name(self.ports.axis), e))
     }

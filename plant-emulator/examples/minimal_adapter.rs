@@ -59,10 +59,7 @@ fn main() -> Result<(), String> {
     let node = services::node(&format!("minimal-adapter.{axis}")).map_err(|e| e.to_string())?;
     let ports = AxisPorts::new(&node, &axis);
     services::cleanup_and_count_alive("");
-    let encoder = ports
-        .encoder()
-        .sole_publisher()
-        .map_err(|e| e.to_string())?;
+    let out = adapter::SampleOut::open(&ports).map_err(|e| e.to_string())?;
     let timing = Timing {
         period_ns: 200_000, // 5 kHz: the daemon's rate_hz
         command_timeout_cycles: 100,
@@ -82,7 +79,7 @@ fn main() -> Result<(), String> {
     let c = adapter::run(
         &mut mass,
         &mut PassThrough,
-        &encoder,
+        &out,
         &mut link,
         timing,
         stop,

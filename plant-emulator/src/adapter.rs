@@ -15,6 +15,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use ipc_types::services::{self, CommandReader};
@@ -409,11 +410,36 @@ impl EventThread {
     }
 }
 
+/// Where the plant side's samples go: the encoder stream, and the event raised after each
+/// sample, which a daemon waiting with `wake = "event"` blocks on.
+pub struct SampleOut {
+    encoder: Publisher<ipc::Service, EncoderSample, ()>,
+    ready: Notifier<ipc::Service>,
+}
+
+impl SampleOut {
+    /// The axis's one plant side: refused while another one is alive.
+    pub fn open(ports: &AxisPorts<'_>) -> Result<Self, services::IpcError> {
+        Ok(Self {
+            encoder: ports.encoder().sole_publisher()?,
+            ready: ports.encoder_ready().notifier()?,
+        })
+    }
+
+    /// Publishes `s`, then wakes whoever waits for it; whether the sample went out.
+    fn send(&self, s: EncoderSample) -> bool {
+        let sent = self.encoder.send_copy(s).is_ok();
+        // A listener that cannot be woken is a dead one: the sample is on the stream anyway.
+        let _ = self.ready.notify();
+        sent
+    }
+}
+
 /// Runs the contract until `stop` is set (or the command channel fails).
 pub fn run<H: Hardware, F: SampleFilter>(
     hw: &mut H,
     filter: &mut F,
-    encoder: &Publisher<ipc::Service, EncoderSample, ()>,
+    out: &SampleOut,
     link: &mut CommandLink<'_>,
     timing: Timing,
     stop: &AtomicBool,
@@ -424,7 +450,7 @@ pub fn run<H: Hardware, F: SampleFilter>(
         Pace::Own => run_own_clock(
             hw,
             filter,
-            encoder,
+            out,
             link,
             timing,
             stop,
@@ -434,7 +460,7 @@ pub fn run<H: Hardware, F: SampleFilter>(
         Pace::Lockstep { spin_ns, sleep_ns } => run_lockstep(
             hw,
             filter,
-            encoder,
+            out,
             link,
             timing,
             (spin_ns, sleep_ns),
@@ -452,7 +478,7 @@ pub fn run<H: Hardware, F: SampleFilter>(
 fn run_own_clock<H: Hardware, F: SampleFilter>(
     hw: &mut H,
     filter: &mut F,
-    encoder: &Publisher<ipc::Service, EncoderSample, ()>,
+    out: &SampleOut,
     link: &mut CommandLink<'_>,
     timing: Timing,
     stop: &AtomicBool,
@@ -463,7 +489,7 @@ fn run_own_clock<H: Hardware, F: SampleFilter>(
     let mut k: u64 = 0;
     let mut t = now_ns();
     let mut y = hw.latch_m(t);
-    publish(filter, encoder, sample(k, t, y, cmds), &mut cmds.counters);
+    publish(filter, out, sample(k, t, y, cmds), &mut cmds.counters);
     while !stop.load(Ordering::Relaxed) {
         sleep_until(t + period);
         let woke = now_ns();
@@ -483,7 +509,7 @@ fn run_own_clock<H: Hardware, F: SampleFilter>(
             y = hw.latch_m(t);
         }
         cmds.counters.unpublished += due - 1;
-        publish(filter, encoder, sample(k, t, y, cmds), &mut cmds.counters);
+        publish(filter, out, sample(k, t, y, cmds), &mut cmds.counters);
     }
     Ok(())
 }
@@ -495,7 +521,7 @@ fn run_own_clock<H: Hardware, F: SampleFilter>(
 fn run_lockstep<H: Hardware, F: SampleFilter>(
     hw: &mut H,
     filter: &mut F,
-    encoder: &Publisher<ipc::Service, EncoderSample, ()>,
+    out: &SampleOut,
     link: &mut CommandLink<'_>,
     timing: Timing,
     (spin_ns, sleep_ns): (u64, u64),
@@ -509,7 +535,7 @@ fn run_lockstep<H: Hardware, F: SampleFilter>(
     let y = hw.latch_m(0);
     let mut published = publish(
         filter,
-        encoder,
+        out,
         sample(k, now_ns(), y, cmds),
         &mut cmds.counters,
     );
@@ -541,7 +567,7 @@ fn run_lockstep<H: Hardware, F: SampleFilter>(
         let y = hw.latch_m(k * period);
         published = publish(
             filter,
-            encoder,
+            out,
             sample(k, now_ns(), y, cmds),
             &mut cmds.counters,
         );
@@ -574,11 +600,11 @@ fn sample(k: u64, t_ns: u64, y: f64, cmds: &Commands) -> EncoderSample {
 /// Publishes `s` as the filter says; returns the time it went out.
 fn publish<F: SampleFilter>(
     filter: &mut F,
-    encoder: &Publisher<ipc::Service, EncoderSample, ()>,
+    out: &SampleOut,
     s: EncoderSample,
     c: &mut Counters,
 ) -> u64 {
-    let out = match filter.filter(s) {
+    let decided = match filter.filter(s) {
         Publish::Now(s) => Some(s),
         Publish::Drop => None,
         Publish::Late(s, us) | Publish::Freeze(s, us) => {
@@ -586,8 +612,8 @@ fn publish<F: SampleFilter>(
             Some(s)
         }
     };
-    if let Some(s) = out {
-        if encoder.send_copy(s).is_ok() {
+    if let Some(s) = decided {
+        if out.send(s) {
             c.samples += 1;
         }
     }

@@ -71,10 +71,7 @@ fn run(cli: &Cli) -> Result<(), String> {
         ipc_types::services::node(&format!("plant-emulator.{axis}")).map_err(|e| e.to_string())?;
     let ports = ipc_types::AxisPorts::with_protocol(&node, axis, cli.protocol_version);
     // One plant side per axis: a second would interleave its samples with the first's.
-    let encoder = ports
-        .encoder()
-        .sole_publisher()
-        .map_err(|e| e.to_string())?;
+    let out = adapter::SampleOut::open(&ports).map_err(|e| e.to_string())?;
     let period_ns = (period_s * 1e9).round() as u64;
     let timing = adapter::Timing {
         period_ns,
@@ -104,7 +101,7 @@ fn run(cli: &Cli) -> Result<(), String> {
     let c = adapter::run(
         &mut stage,
         &mut faults,
-        &encoder,
+        &out,
         &mut link,
         timing,
         stop,

@@ -78,8 +78,13 @@ pub struct RealtimeSection {
     /// overrides it.
     #[serde(default)]
     pub clock: ClockSetting,
-    /// Following the plant: start polling for a sample this long before it is due, µs
-    /// (default: a quarter period, at most 50 µs).
+    /// Following the plant: how the loop waits for a sample: `poll` (sleep until just before
+    /// it is due, then busy-poll: the lowest latency, measured in `bench/servo-bench`) or
+    /// `event` (block on the plant's sample event: no spinning, a kernel wake-up later).
+    #[serde(default)]
+    pub wake: WakeSetting,
+    /// Following the plant with `wake = "poll"`: start polling for a sample this long before
+    /// it is due, µs (default: a quarter period, at most 50 µs).
     pub wake_early_us: Option<u64>,
     /// Waiting for a sample (following the plant: after the early wake-up; lockstep): busy-poll
     /// this long before sleeping between polls, µs.
@@ -97,6 +102,7 @@ impl Default for RealtimeSection {
             priority: None,
             lock_memory: true,
             clock: ClockSetting::default(),
+            wake: WakeSetting::default(),
             wake_early_us: None,
             poll_spin_us: default_spin(),
             poll_sleep_us: default_sleep(),
@@ -113,6 +119,17 @@ pub enum ClockSetting {
     Plant,
     /// The loop's own timer.
     Timer,
+}
+
+/// How the loop following the plant waits for a sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WakeSetting {
+    /// Sleep until just before the sample is due, then busy-poll.
+    #[default]
+    Poll,
+    /// Block on the plant's sample event.
+    Event,
 }
 
 fn yes() -> bool {

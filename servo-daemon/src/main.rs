@@ -9,9 +9,9 @@ use std::sync::atomic::Ordering;
 
 use clap::{Parser, ValueEnum};
 use ipc_types::ClockKind;
-use servo_daemon::config::{self, ClockSetting, Config};
+use servo_daemon::config::{self, ClockSetting, Config, WakeSetting};
 use servo_daemon::control_plane::{self, Identity};
-use servo_daemon::servo_loop::{self, Clock, Servo, ServoParams};
+use servo_daemon::servo_loop::{self, Clock, PlantWake, Servo, ServoParams};
 use servo_daemon::shared::Shared;
 use servo_daemon::{ports, trace};
 use servo_rt::{RtReport, RtRequest};
@@ -135,9 +135,14 @@ fn clock(kind: ClockKind, cfg: &Config) -> Clock {
     match kind {
         ClockKind::Plant => Clock::Plant {
             period_ns,
-            early_ns: cfg.wake_early_ns(),
-            spin_ns: rt.poll_spin_us * 1000,
-            sleep_ns: rt.poll_sleep_us * 1000,
+            wake: match rt.wake {
+                WakeSetting::Poll => PlantWake::Poll {
+                    early_ns: cfg.wake_early_ns(),
+                    spin_ns: rt.poll_spin_us * 1000,
+                    sleep_ns: rt.poll_sleep_us * 1000,
+                },
+                WakeSetting::Event => PlantWake::Event,
+            },
         },
         ClockKind::Timer => Clock::Timer { period_ns },
         ClockKind::Lockstep => Clock::Lockstep {
@@ -172,7 +177,14 @@ fn spawn_loop(
         .stack_size(1 << 20)
         .spawn(move || {
             let report = servo_rt::thread::setup_current(rt);
-            let ports = match ports::loop_ports(&axis, params.stream) {
+            let event = matches!(
+                clock,
+                Clock::Plant {
+                    wake: PlantWake::Event,
+                    ..
+                }
+            );
+            let ports = match ports::loop_ports(&axis, params.stream, event) {
                 Ok(p) => p,
                 Err(e) => {
                     let _ = tx.send(Err(e.to_string()));

@@ -2,6 +2,7 @@
 //! their thread): the control plane's servers and status publisher, the loop's encoder,
 //! command and setpoint ports, the trace publisher.
 
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -69,10 +70,12 @@ pub struct LoopPorts {
     pub command: CommandWriter,
     /// The external setpoint stream, if that is the source.
     pub setpoint: Option<Subscriber<ipc::Service, SetpointSample, ()>>,
+    /// The plant's sample event, if the loop blocks on it (`wake = "event"`).
+    pub encoder_ready: Option<Listener<ipc::Service>>,
 }
 
-/// Opens the loop's ports.
-pub fn loop_ports(axis: &str, stream: bool) -> Result<LoopPorts, IpcError> {
+/// Opens the loop's ports: the setpoint stream with `stream`, the sample event with `event`.
+pub fn loop_ports(axis: &str, stream: bool, event: bool) -> Result<LoopPorts, IpcError> {
     let node = services::node(&format!("servo-loop.{axis}"))?;
     let ports = AxisPorts::new(&node, axis);
     let encoder = ports.encoder().subscriber()?;
@@ -81,10 +84,15 @@ pub fn loop_ports(axis: &str, stream: bool) -> Result<LoopPorts, IpcError> {
         true => Some(ports.setpoint().subscriber()?),
         false => None,
     };
+    let encoder_ready = match event {
+        true => Some(ports.encoder_ready().listener()?),
+        false => None,
+    };
     Ok(LoopPorts {
         encoder,
         command,
         setpoint,
+        encoder_ready,
         node,
     })
 }

@@ -9,13 +9,14 @@
 //! sample goes into a lock-free queue that the trace thread publishes. Nothing here allocates, locks, logs, or blocks on
 //! anything but the tick or the sample.
 
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 use control::Law;
 use control::any_law::AnyLaw;
 use control::law::{LawOutput, Setpoint};
 use control::profile::{JerkLimitedMove, Scheduled};
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use ipc_types::{
     ActuatorCommand, EncoderSample, FaultCause, ServoState, SetpointSample, TraceSample,
@@ -29,18 +30,12 @@ use crate::shared::{Ack, GainsInForce, LoopReply, LoopRequest, Shared, Telemetry
 #[derive(Debug, Clone, Copy)]
 pub enum Clock {
     /// The plant's samples: the plant side owns the clock (as a bus cycle or a sync signal
-    /// does); the loop sleeps until just before the next sample is due, then polls for it.
+    /// does); the loop wakes on each sample.
     Plant {
         /// Period, ns.
         period_ns: u64,
-        /// Start polling this long before the sample is due, ns (the loop's own wake-up
-        /// latency is hidden in it).
-        early_ns: u64,
-        /// Spin this long, ns, then sleep `sleep_ns` between polls (a plant that has gone
-        /// quiet costs no CPU).
-        spin_ns: u64,
-        /// Sleep between polls after the spin, ns.
-        sleep_ns: u64,
+        /// How the loop waits for a sample.
+        wake: PlantWake,
     },
     /// Absolute-time ticks on CLOCK_MONOTONIC (I/O that the loop polls itself).
     Timer {
@@ -56,6 +51,25 @@ pub enum Clock {
         /// ... then sleep this long between polls, ns.
         sleep_ns: u64,
     },
+}
+
+/// How a loop following the plant waits for its sample.
+#[derive(Debug, Clone, Copy)]
+pub enum PlantWake {
+    /// Sleep until just before the sample is due, then poll for it.
+    Poll {
+        /// Start polling this long before the sample is due, ns (the loop's own wake-up
+        /// latency is hidden in it).
+        early_ns: u64,
+        /// Spin this long, ns, then sleep `sleep_ns` between polls (a plant that has gone
+        /// quiet costs no CPU).
+        spin_ns: u64,
+        /// Sleep between polls after the spin, ns.
+        sleep_ns: u64,
+    },
+    /// Block on the plant's sample event ([`LoopPorts::encoder_ready`]): no spinning, but
+    /// the loop is awake only a kernel wake-up after the sample.
+    Event,
 }
 
 /// Fixed parameters of the state machine.
@@ -654,37 +668,46 @@ impl Pacer {
 
     /// Waits for this cycle: the next sample of the plant, the absolute-time tick, or the
     /// next sample in lockstep.
-    fn wait(
-        &mut self,
-        encoder: &Subscriber<ipc::Service, EncoderSample, ()>,
-        shared: &Shared,
-    ) -> Wake {
+    fn wait(&mut self, ports: &LoopPorts, shared: &Shared) -> Wake {
         match self.clock {
-            Clock::Plant {
-                period_ns,
-                early_ns,
-                spin_ns,
-                sleep_ns,
-            } => {
+            Clock::Plant { period_ns, wake } => {
                 let now = servo_rt::now_ns();
                 // Before the first sample (or after the plant went quiet for a period) the
                 // sample is due now.
                 let due = self.next_deadline_ns.max(now);
-                let from = due.saturating_sub(early_ns);
-                servo_rt::sleep_until(from);
-                let sample = servo_rt::clock::poll_until(
-                    from,
-                    due + period_ns,
-                    early_ns + spin_ns,
-                    sleep_ns,
-                    shared.stop,
-                    || newest(encoder),
-                );
+                let give_up = due + period_ns;
+                let sample = match (wake, ports.encoder_ready.as_ref()) {
+                    (PlantWake::Event, Some(ready)) => {
+                        wait_for_event(ready, give_up, shared.stop, || newest(&ports.encoder))
+                    }
+                    // `loop_ports` opens the event for this wake: never without it (and if
+                    // it were, the watchdog would fault the axis on the missed samples).
+                    (PlantWake::Event, None) => None,
+                    (
+                        PlantWake::Poll {
+                            early_ns,
+                            spin_ns,
+                            sleep_ns,
+                        },
+                        _,
+                    ) => {
+                        let from = due.saturating_sub(early_ns);
+                        servo_rt::sleep_until(from);
+                        servo_rt::clock::poll_until(
+                            from,
+                            give_up,
+                            early_ns + spin_ns,
+                            sleep_ns,
+                            shared.stop,
+                            || newest(&ports.encoder),
+                        )
+                    }
+                };
                 let woke_ns = servo_rt::now_ns();
                 self.next_deadline_ns = match sample {
                     Some(s) => s.timestamp_ns + period_ns,
                     // Missed: the next one is due a period on.
-                    None => due + period_ns,
+                    None => give_up,
                 };
                 Wake {
                     woke_ns,
@@ -706,7 +729,7 @@ impl Pacer {
                 }
                 Wake {
                     woke_ns,
-                    sample: newest(encoder),
+                    sample: newest(&ports.encoder),
                     latency_ns: Some(latency),
                     overrun,
                 }
@@ -723,7 +746,7 @@ impl Pacer {
                     spin_ns,
                     sleep_ns,
                     shared.stop,
-                    || newest(encoder),
+                    || newest(&ports.encoder),
                 );
                 let woke_ns = servo_rt::now_ns();
                 // The plant answers command k with sample k + 1.
@@ -750,6 +773,27 @@ impl Pacer {
     }
 }
 
+/// Blocks on the plant's sample event until a sample comes (`take`), `give_up` or `stop`.
+fn wait_for_event(
+    ready: &Listener<ipc::Service>,
+    give_up: u64,
+    stop: &AtomicBool,
+    mut take: impl FnMut() -> Option<EncoderSample>,
+) -> Option<EncoderSample> {
+    loop {
+        if let Some(s) = take() {
+            return Some(s);
+        }
+        let now = servo_rt::now_ns();
+        if now >= give_up || stop.load(Ordering::Relaxed) {
+            return None;
+        }
+        // The plant notifies after it publishes: a notice of a sample already taken wakes
+        // this once for nothing.
+        let _ = ready.timed_wait(|_| {}, Duration::from_nanos(give_up - now));
+    }
+}
+
 /// Runs the loop until `shared.stop` is set, then outputs the safe command.
 pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) {
     let mut pacer = Pacer::new(clock, (servo.p.period_s * 1e9).round() as u64);
@@ -757,7 +801,7 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
     // The cycle count at which the allocation counter is armed, once a sample has come.
     let mut arm_at: Option<u64> = None;
     while !shared.stop.load(Ordering::Relaxed) {
-        let wake = pacer.wait(&ports.encoder, shared);
+        let wake = pacer.wait(ports, shared);
         // The request of this cycle boundary, the stream setpoint.
         let request = shared.mailbox.pop();
         let stream = ports.setpoint.as_ref().and_then(newest);

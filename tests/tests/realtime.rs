@@ -114,31 +114,43 @@ fn loop_tid(pid: u32) -> u32 {
     panic!("no servo-loop thread in {pid}");
 }
 
+/// The clock (and the kernel's restart of the sleep strace interrupted on attach).
+const CLOCK_SYSCALLS: [&str; 2] = ["clock_nanosleep", "restart_syscall"];
+
 #[test]
 fn loop_thread_following_the_plant_makes_only_clock_and_ipc_syscalls() {
-    loop_thread_makes_only_clock_and_ipc_syscalls("plant");
+    loop_thread_makes_only_clock_and_ipc_syscalls("plant", "poll", &CLOCK_SYSCALLS);
+}
+
+#[test]
+fn loop_thread_waking_on_the_plant_event_makes_only_clock_and_ipc_syscalls() {
+    // iceoryx2's event is a unix datagram socket: a receive with its timeout set per wait.
+    let event = ["recvfrom", "setsockopt", "fcntl", "restart_syscall"];
+    loop_thread_makes_only_clock_and_ipc_syscalls("plant", "event", &event);
 }
 
 #[test]
 fn loop_thread_on_its_own_timer_makes_only_clock_and_ipc_syscalls() {
-    loop_thread_makes_only_clock_and_ipc_syscalls("timer");
+    loop_thread_makes_only_clock_and_ipc_syscalls("timer", "poll", &CLOCK_SYSCALLS);
 }
 
-fn loop_thread_makes_only_clock_and_ipc_syscalls(clock: &str) {
+/// Straces the loop of a daemon on `clock` (waking with `wake` when it follows the plant):
+/// every syscall is one of `allowed`, and the first of them (the wait) ran every cycle.
+fn loop_thread_makes_only_clock_and_ipc_syscalls(clock: &str, wake: &str, allowed: &[&str]) {
     let _rt = realtime_turn();
     let strace = std::process::Command::new("strace").arg("-V").output();
     assert!(
         strace.is_ok(),
         "strace is needed (apt-get install -y strace; .ci/run installs it)"
     );
-    let axis = axis(&format!("syscalls-{clock}"));
+    let axis = axis(&format!("syscalls-{clock}-{wake}"));
     // strace stops the loop at every syscall, and this VM can leave strace off the CPU for
     // tens of ms: the watchdogs here allow half a second, so the slowdown the test injects
     // is counted (missed samples) rather than tripping the fault it would on a stage.
     let tolerant = 2500;
     let stack = Stack::start(
         &axis,
-        &ismc_daemon_config(&axis, "", tolerant),
+        &ismc_daemon_config(&axis, &format!("wake = \"{wake}\""), tolerant),
         &wafer_plant_config(&axis, u64::from(tolerant), ""),
         &["--clock", clock],
     );
@@ -173,16 +185,15 @@ fn loop_thread_makes_only_clock_and_ipc_syscalls(clock: &str) {
             }
         }
     }
-    eprintln!("loop thread syscalls over 1 s ({clock} clock): {calls:?}");
-    // The clock (and the kernel's restart of the sleep strace interrupted on attach).
-    let allowed = ["clock_nanosleep", "restart_syscall"];
+    eprintln!("loop thread syscalls over 1 s ({clock} clock, wake {wake}): {calls:?}");
     assert!(
         calls.keys().all(|c| allowed.contains(&c.as_str())),
         "unexpected syscalls in the loop: {calls:?}"
     );
     assert!(
-        calls.get("clock_nanosleep").copied().unwrap_or(0) > 200,
-        "the loop ticked: {calls:?}"
+        calls.get(allowed[0]).copied().unwrap_or(0) > 200,
+        "the loop waited with {} every cycle: {calls:?}",
+        allowed[0]
     );
     let after = status(&axis, Duration::from_secs(5));
     eprintln!("missed samples under strace: {}", after["missed_samples"]);
