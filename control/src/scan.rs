@@ -105,9 +105,17 @@ impl ScanProfile {
         self.t[SEGMENTS]
     }
 
-    /// The farthest point of the scan, m.
+    /// How far the scan goes from its start, m.
     pub fn stroke_m(&self) -> f64 {
-        self.start[4][0]
+        self.start[4][0] - self.start[0][0]
+    }
+
+    /// The same scan from `from_m` (`new` plans it from 0 m): forth and back from there.
+    pub fn starting_at(mut self, from_m: f64) -> Self {
+        for s in &mut self.start {
+            s[0] += from_m;
+        }
+        self
     }
 
     /// The phase at `t_s` (idle outside the profile).
@@ -151,7 +159,7 @@ impl Profile for ScanProfile {
                     accel_mps2: self.accel[i],
                 }
             }
-            None => Setpoint::hold(0.0),
+            None => Setpoint::hold(self.start[0][0]),
         }
     }
 

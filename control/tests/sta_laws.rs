@@ -95,6 +95,23 @@ fn plant_matches_the_closed_form_ramp_of_k_over_s_s_plus_tv() {
 }
 
 #[test]
+fn a_scan_started_elsewhere_is_the_same_scan_shifted_and_holds_its_start() {
+    let scan = ScanProfile::new(seed002().scan).unwrap();
+    let moved = scan.starting_at(0.1);
+    assert!((moved.stroke_m() - scan.stroke_m()).abs() < 1e-15);
+    for t in [0.0, 0.205, 0.3, 0.5, 0.7, 1.0] {
+        let (a, b) = (scan.sample(t), moved.sample(t));
+        assert!((b.position_m - a.position_m - 0.1).abs() < 1e-15, "{t}");
+        assert_eq!(
+            (a.velocity_mps, a.accel_mps2),
+            (b.velocity_mps, b.accel_mps2)
+        );
+    }
+    assert_eq!(moved.sample(-1.0), Setpoint::hold(0.1));
+    assert_eq!(moved.sample(10.0), Setpoint::hold(0.1));
+}
+
+#[test]
 fn scan_profile_has_the_papers_timing_and_stroke() {
     let scan = ScanProfile::new(seed002().scan).unwrap();
     // 10 m/s² for 12 ms: 0.12 m/s; stroke 0.12·0.4 + 10·0.012² = 0.04944 m.

@@ -18,7 +18,7 @@ pub use wire_enum::UnknownValue;
 pub use services::{AxisPorts, IpcError, Topic};
 
 /// Version of the wire protocol: bumped whenever a message or a service's meaning changes.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// Longest axis name, bytes.
 pub const MAX_AXIS_LEN: usize = 32;
@@ -426,6 +426,8 @@ wire_enum! {
         ResetFault = 4 => "reset",
         /// Output the safe command and exit.
         Shutdown = 5 => "shutdown",
+        /// Run the named scan of the daemon's config, forth and back from the setpoint.
+        Scan = 6 => "scan",
     }
 }
 

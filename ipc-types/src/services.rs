@@ -507,7 +507,9 @@ pub struct Ready<'a> {
 }
 
 impl Ready<'_> {
-    fn factory(&self) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    fn factory(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
         let (name, sn) = self.ports.names(self.topic)?;
         let res = self
             .ports
@@ -519,14 +521,24 @@ impl Ready<'_> {
             .max_nodes(32)
             .open_or_create_with_attributes(&verifier(&name, self.ports.protocol)?);
         res.map_err(|e| {
-            use iceoryx2::service::builder::event::{EventCreateError as C, EventOpenError as O, EventOpenOrCreateError as E};
+            use iceoryx2::service::builder::event::{
+                EventCreateError as C, EventOpenError as O, EventOpenOrCreateError as E,
+            };
             let mismatch = matches!(e, E::EventOpenError(O::IncompatibleAttributes));
             let denied = matches!(
                 e,
                 E::EventOpenError(O::InsufficientPermissions)
                     | E::EventCreateError(C::InsufficientPermissions)
             );
-            open_err(name, &sn, MessagingPattern::Event, self.ports.protocol, e, mismatch, denied)
+            open_err(
+                name,
+                &sn,
+                MessagingPattern::Event,
+                self.ports.protocol,
+                e,
+                mismatch,
+                denied,
+            )
         })
     }
 

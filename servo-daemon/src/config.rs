@@ -9,6 +9,7 @@ use control::any_law::{AnyLaw, LawSpec};
 use control::ismc::IsmcGains;
 use control::models::StageModelFile;
 use control::profile::MoveLimits;
+use control::scan::{ScanProfile, ScanSpec};
 use control::show::short;
 use ipc_types::{LawKind, LawMode};
 use serde::Deserialize;
@@ -47,6 +48,10 @@ pub struct FileConfig {
     pub setpoint: SetpointSection,
     /// Named move profiles (`default` is used when a move names none).
     pub profiles: BTreeMap<String, ProfileSection>,
+    /// Named scans (`tuner-client scan --profile NAME`): forth and back from the setpoint,
+    /// as seed 002's Fig. 6a.
+    #[serde(default)]
+    pub scans: BTreeMap<String, ScanSpec>,
 }
 
 fn default_rate() -> f64 {
@@ -433,6 +438,8 @@ pub struct Config {
     pub period_s: f64,
     /// The named profiles as move limits.
     pub profiles: BTreeMap<String, MoveLimits>,
+    /// The named scans, planned.
+    pub scans: BTreeMap<String, ScanProfile>,
 }
 
 /// A config that cannot be used: one line.
@@ -642,6 +649,25 @@ pub fn parse(text: &str, shown: &str, dir: &Path) -> Result<Config, ConfigError>
             "a profile named default is required".into(),
         ));
     }
+    let mut scans = BTreeMap::new();
+    for (name, spec) in &file.scans {
+        let key = format!("scans.{name}");
+        if name.is_empty() || name.len() > 31 {
+            return Err(bad(&key, "a scan name has 1-31 characters".into()));
+        }
+        let scan = ScanProfile::new(*spec).map_err(|e| bad(&key, e.to_string()))?;
+        if scan.stroke_m() > file.limits.position_m {
+            return Err(bad(
+                &key,
+                format!(
+                    "its stroke {} m is longer than the position limit {} m",
+                    scan.stroke_m(),
+                    file.limits.position_m
+                ),
+            ));
+        }
+        scans.insert(name.clone(), scan);
+    }
     Ok(Config {
         file,
         law,
@@ -650,6 +676,7 @@ pub fn parse(text: &str, shown: &str, dir: &Path) -> Result<Config, ConfigError>
         period_s,
         model,
         profiles,
+        scans,
     })
 }
 /// The status's name of a law of the config.

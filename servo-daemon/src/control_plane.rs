@@ -8,6 +8,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use control::profile::{JerkLimitedMove, MoveLimits};
+use control::scan::ScanProfile;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -38,6 +39,8 @@ pub struct Identity {
     pub position_limit_m: f64,
     /// The named profiles.
     pub profiles: BTreeMap<String, MoveLimits>,
+    /// The named scans.
+    pub scans: BTreeMap<String, ScanProfile>,
     /// Where live gains must stay.
     pub envelope: GainEnvelope,
 }
@@ -306,6 +309,28 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
                 limits,
             }
         }
+        RequestKind::Scan => {
+            let name = ipc_types::get_str(&req.profile);
+            let only = (id.scans.len() == 1)
+                .then(|| id.scans.keys().next())
+                .flatten();
+            let Some(scan) = id.scans.get(name).or_else(|| {
+                only.filter(|_| name.is_empty())
+                    .and_then(|n| id.scans.get(n))
+            }) else {
+                let known: Vec<&str> = id.scans.keys().map(|s| s.as_str()).collect();
+                return reply(
+                    shared,
+                    false,
+                    u64::MAX,
+                    &match known.is_empty() {
+                        true => "no scans in the daemon's config (add a [scans.NAME] table)".into(),
+                        false => format!("unknown scan {name:?}; known: {}", known.join(", ")),
+                    },
+                );
+            };
+            LoopRequest::Scan(*scan)
+        }
     };
     let (ack, cycle) = match submit(shared, seq, loop_req) {
         Ok(r) => (r.ack, r.cycle),
@@ -320,6 +345,18 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
         (Ack::Done, LoopRequest::Move { target_m, .. }) => (
             true,
             format!("move to {target_m} m started at cycle {cycle}"),
+        ),
+        (Ack::Done, LoopRequest::Scan(scan)) => (
+            true,
+            format!(
+                "scan of {} m, {} s, started at cycle {cycle}",
+                scan.stroke_m(),
+                scan.total_s()
+            ),
+        ),
+        (Ack::MoveRefused, LoopRequest::Scan(_)) => (
+            false,
+            "refused: the scan from the current setpoint would pass the position limit".into(),
         ),
         (Ack::NoSample, _) => (
             false,
@@ -343,7 +380,7 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
     if ok {
         info!("{msg}");
     }
-    let start = if matches!(loop_req, LoopRequest::Move { .. }) && ok {
+    let start = if matches!(loop_req, LoopRequest::Move { .. } | LoopRequest::Scan(_)) && ok {
         cycle
     } else {
         u64::MAX

@@ -96,6 +96,7 @@ fn run(cli: &Cli) -> Result<(), String> {
         realtime_ok: report.ok(),
         position_limit_m: cfg.file.limits.position_m,
         profiles: cfg.profiles.clone(),
+        scans: cfg.scans.clone(),
         envelope: cfg.file.gain_envelope,
     };
     control_plane::run(

@@ -15,7 +15,8 @@ use std::time::Duration;
 use control::Law;
 use control::any_law::AnyLaw;
 use control::law::{LawOutput, Setpoint};
-use control::profile::{JerkLimitedMove, Scheduled};
+use control::profile::{JerkLimitedMove, Profile, Scheduled};
+use control::scan::ScanProfile;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use ipc_types::{
@@ -70,6 +71,31 @@ pub enum PlantWake {
     /// Block on the plant's sample event ([`LoopPorts::encoder_ready`]): no spinning, but
     /// the loop is awake only a kernel wake-up after the sample.
     Event,
+}
+
+/// What a move or scan request has the loop follow.
+#[derive(Debug, Clone, Copy)]
+enum Reference {
+    /// A point-to-point move.
+    Move(JerkLimitedMove),
+    /// A scan, forth and back from where it starts.
+    Scan(ScanProfile),
+}
+
+impl Profile for Reference {
+    fn sample(&self, t_s: f64) -> Setpoint {
+        match self {
+            Reference::Move(m) => m.sample(t_s),
+            Reference::Scan(scan) => scan.sample(t_s),
+        }
+    }
+
+    fn duration_s(&self) -> f64 {
+        match self {
+            Reference::Move(m) => m.duration_s(),
+            Reference::Scan(scan) => scan.duration_s(),
+        }
+    }
 }
 
 /// Fixed parameters of the state machine.
@@ -127,7 +153,7 @@ pub struct Servo {
     /// The position of the last sample the law ran on, m.
     last_y: f64,
     hold: Setpoint,
-    profile: Option<Scheduled<JerkLimitedMove>>,
+    profile: Option<Scheduled<Reference>>,
     stream_sp: Option<SetpointSample>,
     fault: FaultCause,
     fault_cycle: u64,
@@ -266,6 +292,17 @@ impl Servo {
         self.hold
     }
 
+    /// Starts following `reference` at `cycle`, to hold `end_m` after it.
+    fn follow(&mut self, reference: Reference, end_m: f64, cycle: u64) -> Ack {
+        self.hold = Setpoint::hold(end_m);
+        self.profile = Some(Scheduled {
+            profile: reference,
+            start_k: cycle,
+            period_s: self.p.period_s,
+        });
+        Ack::Done
+    }
+
     fn handle(&mut self, req: LoopRequest, cycle: u64, good: bool, y: f64) -> Ack {
         match req {
             LoopRequest::Enable => match self.state {
@@ -291,26 +328,27 @@ impl Servo {
                     Ack::Done
                 }
             },
+            LoopRequest::Move { .. } | LoopRequest::Scan(_)
+                if self.state != ServoState::Enabled =>
+            {
+                Ack::NotEnabled
+            }
+            LoopRequest::Move { .. } | LoopRequest::Scan(_) if self.profile_active(cycle) => {
+                Ack::Busy
+            }
             LoopRequest::Move { target_m, limits } => {
-                if self.state != ServoState::Enabled {
-                    return Ack::NotEnabled;
-                }
-                if self.profile_active(cycle) {
-                    return Ack::Busy;
-                }
                 let from = self.setpoint(cycle).position_m;
                 match JerkLimitedMove::new(from, target_m, limits) {
-                    Ok(m) => {
-                        self.hold = Setpoint::hold(target_m);
-                        self.profile = Some(Scheduled {
-                            profile: m,
-                            start_k: cycle,
-                            period_s: self.p.period_s,
-                        });
-                        Ack::Done
-                    }
+                    Ok(m) => self.follow(Reference::Move(m), target_m, cycle),
                     Err(_) => Ack::MoveRefused,
                 }
+            }
+            LoopRequest::Scan(scan) => {
+                let from = self.setpoint(cycle).position_m;
+                if (from + scan.stroke_m()).abs() > self.p.position_limit_m {
+                    return Ack::MoveRefused;
+                }
+                self.follow(Reference::Scan(scan.starting_at(from)), from, cycle)
             }
             LoopRequest::ResetFault => {
                 if self.state != ServoState::Faulted {
@@ -1084,5 +1122,53 @@ mod tests {
             .command
             .force_n;
         assert_eq!(ua.to_bits(), ub.to_bits(), "{ua} {ub}");
+    }
+
+    #[test]
+    fn a_scan_goes_forth_and_back_from_the_setpoint_and_is_refused_past_the_position_limit() {
+        let mut s = servo();
+        let y0 = 0.05;
+        step(&mut s, sample_at(0, y0), Some(LoopRequest::Enable));
+        let spec = control::scan::ScanSpec {
+            idle_s: 0.01,
+            ad_s: 0.01,
+            scan_s: 0.02,
+            hold_s: 0.01,
+            accel_mps2: 10.0,
+        };
+        let scan = ScanProfile::new(spec).unwrap();
+        assert_eq!(
+            step(&mut s, sample_at(1, y0), Some(LoopRequest::Scan(scan))).1,
+            Some(Ack::Done)
+        );
+        assert_eq!(
+            step(&mut s, sample_at(2, y0), Some(LoopRequest::Scan(scan))).1,
+            Some(Ack::Busy)
+        );
+        let n = (scan.total_s() * 5000.0).round() as u64;
+        let mut far = y0;
+        let mut last = None;
+        for k in 3..n + 10 {
+            let t = step(&mut s, sample_at(k, y0), None).0.unwrap().trace;
+            far = far.max(t.r_m);
+            last = Some(t);
+        }
+        assert!((far - (y0 + scan.stroke_m())).abs() < 1e-12, "{far}");
+        let last = last.unwrap();
+        assert_eq!(last.flags & trace_flags::PROFILE_ACTIVE, 0);
+        assert!(
+            (last.r_m - y0).abs() < 1e-12,
+            "back at the start: {}",
+            last.r_m
+        );
+        let long = ScanProfile::new(control::scan::ScanSpec {
+            scan_s: 1e3,
+            ..spec
+        })
+        .unwrap();
+        assert_eq!(
+            step(&mut s, sample_at(n + 10, y0), Some(LoopRequest::Scan(long))).1,
+            Some(Ack::MoveRefused)
+        );
     }
 }

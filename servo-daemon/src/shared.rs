@@ -6,6 +6,7 @@ use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
 use control::ismc::IsmcGains;
 use control::profile::MoveLimits;
+use control::scan::ScanProfile;
 use crossbeam_queue::ArrayQueue;
 use ipc_types::{DurationStats, TraceSample};
 
@@ -26,6 +27,8 @@ pub enum LoopRequest {
         /// Limits, checked.
         limits: MoveLimits,
     },
+    /// A scan forth and back from the current setpoint (refused unless Enabled and at rest).
+    Scan(ScanProfile),
     /// Faulted → Disabled.
     ResetFault,
     /// New ISMC gains, built through [`crate::config::GainEnvelope::check`]; the loop keeps

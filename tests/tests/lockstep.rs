@@ -10,7 +10,8 @@ use std::time::Duration;
 
 use control::Setpoint;
 use control::any_law::LawSpec;
-use control::profile::{JerkLimitedMove, MoveLimits, Scheduled};
+use control::profile::{JerkLimitedMove, MoveLimits, Profile, Scheduled};
+use control::scan::{ScanProfile, ScanSpec};
 use control::sim::simulate;
 use control::stage::{Disturbance, LinearPlant, Plant, Stage, StageConfig, Step};
 use ipc_types::{ServoState, TraceSample};
@@ -19,19 +20,20 @@ use servo_tests::*;
 // The law is parsed from the same TOML the daemon's config holds: a JSON parser that is not
 // correctly rounded would give a gain one ulp off.
 
-/// Runs emulator + lockstep daemon, enables, moves to `target_m`, records the trace until
-/// `settle_cycles` after the move started; returns (trace, enable cycle, move cycle, status).
+/// Runs emulator + lockstep daemon, enables, starts the reference (`tuner-client` args:
+/// a move or a scan), records the trace until `settle_cycles` after it started; returns
+/// (trace, enable cycle, reference's start cycle, status).
 fn run_over_ipc(
     axis: &str,
     daemon_cfg: &str,
     plant_cfg: &str,
-    target_m: f64,
+    reference: &[&str],
     settle_cycles: u64,
 ) -> (Vec<TraceSample>, u64, u64, serde_json::Value) {
     let rec = record_trace(axis);
     let stack = Stack::start(axis, daemon_cfg, plant_cfg, &["--clock", "lockstep"]);
     let ke = cycle_in(&command_ok(axis, &["enable"]));
-    let km = cycle_in(&command_ok(axis, &["move", "--to", &target_m.to_string()]));
+    let km = cycle_in(&command_ok(axis, reference));
     let st = wait_status(axis, Duration::from_secs(60), "the move to settle", |s| {
         s["cycle"].as_u64().unwrap_or(0) > km + settle_cycles
     });
@@ -40,17 +42,18 @@ fn run_over_ipc(
     (trace, ke, km, st)
 }
 
-/// Compares the daemon's trace with the in-process simulation, bit for bit.
+/// Compares the daemon's trace with the in-process simulation, bit for bit: the reference
+/// `plan(hold)` from cycle `km`, which must move the stage at least `travel_m`.
 #[allow(clippy::too_many_arguments)]
-fn assert_bit_identical<P: Plant + Clone, L: control::Law>(
+fn assert_bit_identical<P: Plant + Clone, L: control::Law, R: Profile>(
     trace: &[TraceSample],
     ke: u64,
     km: u64,
     n: u64,
     mut stage: Stage<P>,
     mut law: L,
-    target_m: f64,
-    limits: MoveLimits,
+    plan: impl FnOnce(f64) -> R,
+    travel_m: f64,
     period_s: f64,
 ) {
     // The daemon's cycles ke .. ke+n, contiguous and all Enabled.
@@ -81,7 +84,7 @@ fn assert_bit_identical<P: Plant + Clone, L: control::Law>(
     }
     let hold = stage.clone().measure().measured_m;
     let sched = Scheduled {
-        profile: JerkLimitedMove::new(hold, target_m, limits).unwrap(),
+        profile: plan(hold),
         start_k: km,
         period_s,
     };
@@ -102,7 +105,7 @@ fn assert_bit_identical<P: Plant + Clone, L: control::Law>(
         ours.iter().map(|t| t.profile_start_cycle).collect();
     assert!(
         starts.len() <= 2 && starts.contains(&km),
-        "one move, started at {km}: {starts:?}"
+        "one reference, started at {km}: {starts:?}"
     );
     for (i, t) in ours.iter().enumerate() {
         let pairs = [
@@ -128,10 +131,7 @@ fn assert_bit_identical<P: Plant + Clone, L: control::Law>(
         moved = moved.max((t.y_m - hold).abs());
     }
     // The comparison covered a real move, not a standstill.
-    assert!(
-        moved > 0.9 * (target_m - hold).abs(),
-        "moved only {moved} m"
-    );
+    assert!(moved > 0.9 * travel_m, "moved only {moved} m");
 }
 
 /// Wall-clock watchdogs far beyond any stall of this VM: lockstep is exact as long as none
@@ -155,7 +155,7 @@ fn lockstep_ismc_move_is_bit_identical_to_in_process_simulation() {
             "force_disturbance_n = { at_s = 0.0, value = -20.0 }",
             "output_disturbance_m = { at_s = 0.01, value = 1e-6 }",
         ),
-        0.2,
+        &["move", "--to", "0.2"],
         settle,
     );
     assert_eq!(st["loop_allocations"], 0, "the loop allocated: {st}");
@@ -188,20 +188,28 @@ fn lockstep_ismc_move_is_bit_identical_to_in_process_simulation() {
         jerk_mps3: 1000.0,
     };
     let n = km - ke + settle;
-    assert_bit_identical(&trace, ke, km, n, stage, law, 0.2, limits, model.period_s());
+    let plan = |hold| JerkLimitedMove::new(hold, 0.2, limits).unwrap();
+    assert_bit_identical(&trace, ke, km, n, stage, law, plan, 0.2, model.period_s());
 }
 
-#[test]
-fn lockstep_pfvsta_move_is_bit_identical_to_in_process_simulation() {
-    let axis = axis("lock-pfvsta");
+/// PFVSTA on the linear-motor stage over IPC in lockstep, from enable through `reference`
+/// (a move or a scan) and `settle` cycles, against the simulation of `plan` from the same cycle.
+fn pfvsta_bit_identical<R: Profile>(
+    name: &str,
+    reference: &[&str],
+    daemon_extra: &str,
+    settle: u64,
+    plan: impl FnOnce(f64) -> R,
+    travel_m: f64,
+) {
+    let axis = axis(name);
     let spec = "law = \"pfvsta\"\nk1 = 33.0\nk2 = 10000.0\nxi = 0.5\na = 0.5\n\
         h1 = { per_accel = 0.01, base = 40.0 }\nh2 = { per_accel = 0.01, base = 20.0 }\n";
-    let settle = 8000;
     let (trace, ke, km, st) = run_over_ipc(
         &axis,
-        &lockstep(pfvsta_daemon_config(&axis, "", 10)),
+        &(lockstep(pfvsta_daemon_config(&axis, "", 10)) + daemon_extra),
         &calm(linear_plant_config(&axis, 10_000)),
-        0.05,
+        reference,
         settle,
     );
     assert_eq!(st["loop_allocations"], 0, "the loop allocated: {st}");
@@ -228,11 +236,42 @@ fn lockstep_pfvsta_move_is_bit_identical_to_in_process_simulation() {
         period_s,
         cfg,
     );
+    let n = km - ke + settle;
+    assert_bit_identical(&trace, ke, km, n, stage, law, plan, travel_m, period_s);
+}
+
+#[test]
+fn lockstep_pfvsta_move_is_bit_identical_to_in_process_simulation() {
     let limits = MoveLimits {
         velocity_mps: 0.1,
         accel_mps2: 10.0,
         jerk_mps3: 2000.0,
     };
-    let n = km - ke + settle;
-    assert_bit_identical(&trace, ke, km, n, stage, law, 0.05, limits, period_s);
+    let plan = |hold| JerkLimitedMove::new(hold, 0.05, limits).unwrap();
+    pfvsta_bit_identical(
+        "lock-pfvsta",
+        &["move", "--to", "0.05"],
+        "",
+        8000,
+        plan,
+        0.05,
+    );
+}
+
+#[test]
+fn lockstep_pfvsta_scan_is_bit_identical_to_in_process_simulation() {
+    // Seed 002's Fig. 6a scan, shortened (the same segments, a tenth of the scan).
+    let spec = ScanSpec {
+        idle_s: 0.05,
+        ad_s: 0.012,
+        scan_s: 0.04,
+        hold_s: 0.05,
+        accel_mps2: 10.0,
+    };
+    let table = "[scans.fig6]\nidle_s = 0.05\nad_s = 0.012\nscan_s = 0.04\nhold_s = 0.05\naccel_mps2 = 10.0\n";
+    let scan = ScanProfile::new(spec).unwrap();
+    let n = (scan.total_s() * 10_000.0).round() as u64 + 100;
+    // The scan goes forth and back from where the setpoint holds.
+    let plan = |hold: f64| scan.starting_at(hold);
+    pfvsta_bit_identical("lock-scan", &["scan"], table, n, plan, scan.stroke_m());
 }

@@ -281,18 +281,16 @@ impl LawKnowledge {
     }
 
     /// The κ/ε above which the loop inside the boundary layer is unstable (chatters), from
-    /// the models (`control::ismc::stability`); `None` if no boundary-layer gain is stable.
-    pub fn kappa_over_eps_limit(&self) -> Result<Option<f64>, String> {
-        let m = &self.model;
-        Ok(control::ismc::stability::boundary_layer_gain_limit(
-            &m.plant(),
-            &m.controller(),
-            m.mass_kg(),
+    /// the models (`control::ismc::stability`), for commands that reach the plant
+    /// `command_delay_s` after each sample (0 for the sample-aligned loop); `None` if no
+    /// boundary-layer gain is stable.
+    pub fn kappa_over_eps_limit(&self, command_delay_s: f64) -> Result<Option<f64>, String> {
+        control::ismc::stability::kappa_over_eps_limit(
+            &self.model,
             self.spec.derivative,
-            1e9,
+            command_delay_s,
         )
-        .map_err(|e| e.0)?
-        .map(|l| l.max_kappa_over_eps))
+        .map_err(|e| e.0)
     }
 
     /// From the text of a servo-daemon config (its `[law]` and `[model]`); `dir` resolves

@@ -35,12 +35,12 @@ const RETRY: (Duration, Duration) = (Duration::from_secs(1), Duration::from_mill
 
 /// The trace as the tuner takes it: drained whenever the tuner waits (in lockstep the
 /// daemon runs far faster than real time), kept while an experiment is collected.
-struct Tap {
+pub(crate) struct Tap {
     sub: Subscriber<ipc::Service, TraceSample, ()>,
     /// The newest sample seen.
     last: Option<TraceSample>,
     /// Samples kept while collecting.
-    buf: Vec<TraceSample>,
+    pub(crate) buf: Vec<TraceSample>,
     collecting: bool,
     /// Samples before this cycle are not kept (they may still be queued when the gains
     /// reply names the cycle the experiment starts).
@@ -48,11 +48,25 @@ struct Tap {
     /// The cycle the next kept sample must have.
     next: Option<u64>,
     /// Trace samples lost while collecting.
-    lost: Option<String>,
+    pub(crate) lost: Option<String>,
 }
 
 impl Tap {
-    fn pump(&mut self) -> Result<(), String> {
+    /// The trace of `axis`, taken at [`TRACE_PRIORITY`].
+    pub(crate) fn open(axis: &Axis) -> Result<Self, String> {
+        raise_priority();
+        Ok(Self {
+            sub: axis.trace()?,
+            last: None,
+            buf: Vec::new(),
+            collecting: false,
+            from: 0,
+            next: None,
+            lost: None,
+        })
+    }
+
+    pub(crate) fn pump(&mut self) -> Result<(), String> {
         while let Some(s) = self.sub.receive().map_err(|e| format!("trace: {e:?}"))? {
             let s = *s.payload();
             if self.collecting && s.cycle >= self.from {
@@ -79,7 +93,7 @@ impl Tap {
     }
 
     /// Starts keeping samples.
-    fn start(&mut self) {
+    pub(crate) fn start(&mut self) {
         self.buf.clear();
         self.from = 0;
         self.next = None;
@@ -88,7 +102,7 @@ impl Tap {
     }
 
     /// Drops the kept samples before `cycle`; the first one kept must be `cycle`'s.
-    fn keep_from(&mut self, cycle: u64) {
+    pub(crate) fn keep_from(&mut self, cycle: u64) {
         self.from = cycle;
         self.buf.retain(|s| s.cycle >= cycle);
         match self.buf.first() {
@@ -102,7 +116,7 @@ impl Tap {
     }
 
     /// Pumps until `done` holds for the newest sample.
-    fn wait_for(
+    pub(crate) fn wait_for(
         &mut self,
         axis: &str,
         what: &str,
@@ -166,16 +180,7 @@ impl Live {
         profile: Option<String>,
         reset_law: bool,
     ) -> Result<Self, String> {
-        raise_priority();
-        let tap = Tap {
-            sub: axis.trace()?,
-            last: None,
-            buf: Vec::new(),
-            collecting: false,
-            from: 0,
-            next: None,
-            lost: None,
-        };
+        let tap = Tap::open(&axis)?;
         let mut live = Self {
             axis,
             tap,

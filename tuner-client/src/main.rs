@@ -5,6 +5,7 @@
 mod experiment;
 mod ipc;
 mod live;
+mod measure;
 mod offline;
 mod plot;
 mod status;
@@ -63,6 +64,36 @@ enum Command {
         /// Profile name (the daemon's `default` if absent).
         #[arg(long)]
         profile: Option<String>,
+    },
+    /// Run a scan of the daemon's config: forth and back from the setpoint.
+    Scan {
+        /// The scan's name (the daemon's only one if absent).
+        #[arg(long)]
+        profile: Option<String>,
+    },
+    /// Run one move or scan on an Enabled axis at rest and report what it cost: the error
+    /// per phase, J, missed cycles, late commands and the command delay, and for ISMC the
+    /// κ/ε limit at the measured delay beside the zero-delay one.
+    Measure {
+        /// Move to this position, m.
+        #[arg(long, allow_negative_numbers = true, required_unless_present = "scan")]
+        to: Option<f64>,
+        /// The move's profile (the daemon's `default` if absent).
+        #[arg(long, requires = "to")]
+        profile: Option<String>,
+        /// Run this scan of the daemon's config instead of a move.
+        #[arg(long, conflicts_with = "to")]
+        scan: Option<String>,
+        /// Cycles at rest after the reference that belong to it (default: the
+        /// wafer-exchange experiment's window after a move, none after a scan).
+        #[arg(long)]
+        settle_cycles: Option<u64>,
+        /// The daemon's config, for the κ/ε limit (the shipped seed-000 model if absent).
+        #[arg(long)]
+        daemon_config: Option<PathBuf>,
+        /// As one JSON object.
+        #[arg(long)]
+        json: bool,
     },
     /// Ask the daemon to output its safe command and exit.
     Shutdown,
@@ -210,6 +241,32 @@ fn run(cli: &Cli) -> Result<(), String> {
         Command::Reset => (RequestKind::ResetFault, 0.0, None),
         Command::Shutdown => (RequestKind::Shutdown, 0.0, None),
         Command::Move { to, profile } => (RequestKind::Move, *to, profile.as_deref()),
+        Command::Scan { profile } => (RequestKind::Scan, 0.0, profile.as_deref()),
+        Command::Measure {
+            to,
+            profile,
+            scan,
+            settle_cycles,
+            daemon_config,
+            json,
+        } => {
+            let reference = match (to, scan) {
+                (Some(to_m), _) => measure::Reference::Move {
+                    to_m: *to_m,
+                    profile: profile.clone(),
+                },
+                (None, name) => measure::Reference::Scan {
+                    name: name.clone().unwrap_or_default(),
+                },
+            };
+            return measure(
+                &cli.axis,
+                &reference,
+                *settle_cycles,
+                daemon_config.as_deref(),
+                *json,
+            );
+        }
         Command::Gains { op } => return gains(&Axis::connect(&cli.axis)?, op),
         Command::Tune {
             iterations,
@@ -296,6 +353,91 @@ fn gains(axis: &Axis, op: &GainsCommand) -> Result<(), String> {
             r.kappa, r.eps, r.version, r.effective_cycle
         ),
         GainsCommand::Set { .. } => println!("gains v{}: {}", r.version, ipc::reason(&r.message)),
+    }
+    Ok(())
+}
+
+/// `measure`: the reference on the axis, then its measures (and the κ/ε limit for ISMC).
+fn measure(
+    axis: &str,
+    reference: &measure::Reference,
+    settle_cycles: Option<u64>,
+    daemon_config: Option<&std::path::Path>,
+    json: bool,
+) -> Result<(), String> {
+    let axis = Axis::connect(axis)?;
+    let st = axis.status_now()?;
+    let period_s = 1.0 / st.rate_hz;
+    let settle = settle_cycles.unwrap_or(match reference {
+        measure::Reference::Move { .. } => WaferExchange::default().window_samples(period_s) as u64,
+        measure::Reference::Scan { .. } => 0,
+    });
+    let ismc = matches!(st.law(), Ok((LawKind::Ismc, _)));
+    let late_after_ns = (st.clock != ipc_types::ClockKind::Lockstep as u32)
+        .then(|| (period_s * 1e9).round() as u64);
+    let m = measure::run(axis, reference, settle, late_after_ns)?;
+    let limit = match ismc {
+        true => {
+            let k = daemon_config
+                .map(knowledge_from)
+                .transpose()?
+                .unwrap_or_else(LawKnowledge::shipped);
+            Some((
+                k.kappa_over_eps_limit(0.0)?,
+                k.kappa_over_eps_limit(m.mean_command_delay_us.unwrap_or(0.0) * 1e-6)?,
+            ))
+        }
+        false => None,
+    };
+    if json {
+        let mut v = serde_json::to_value(&m).map_err(|e| e.to_string())?;
+        if let Some((zero, at)) = limit {
+            v["kappa_over_eps_limit"] =
+                serde_json::json!({ "zero_delay": zero, "at_mean_delay": at });
+        }
+        println!("{v}");
+        return Ok(());
+    }
+    let nm = |s: Option<control::scan::ErrorStats>| {
+        s.map_or("-".to_string(), |s| {
+            format!("{:.2} nm (max {:.2})", s.rms_m * 1e9, s.max_m * 1e9)
+        })
+    };
+    println!(
+        "{} cycles: J = {:.4e} m² over {}, max |e| {:.2} nm",
+        m.cycles,
+        m.cost_m2,
+        m.cost_over,
+        m.max_abs_error_m * 1e9
+    );
+    println!(
+        "RMS e: idle {}, accel/decel {}, constant velocity {}, settle {}",
+        nm(m.phases.idle),
+        nm(m.phases.accel_decel),
+        nm(m.phases.constant_velocity),
+        nm(m.phases.settle)
+    );
+    match (
+        m.late_commands,
+        m.mean_command_delay_us,
+        m.max_command_delay_us,
+    ) {
+        (Some(late), Some(mean), Some(max)) => println!(
+            "missed {}, late commands {late}, command delay mean {mean:.1} µs, max {max:.1} µs",
+            m.missed
+        ),
+        _ => println!(
+            "missed {} (lockstep: every command applied at its sample)",
+            m.missed
+        ),
+    }
+    if let Some((zero, at)) = limit {
+        let f = |l: Option<f64>| l.map_or("none stable".to_string(), |l| format!("{l:.0} N·s/m"));
+        println!(
+            "κ/ε limit: {} at zero delay, {} at the mean delay",
+            f(zero),
+            f(at)
+        );
     }
     Ok(())
 }

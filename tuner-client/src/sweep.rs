@@ -90,7 +90,7 @@ pub fn run(
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let cost = grid_costs(exp, sweep)?;
     let paths = tuning_paths(exp, knowledge, cfg, sweep)?;
-    let limit = knowledge.kappa_over_eps_limit()?;
+    let limit = knowledge.kappa_over_eps_limit(0.0)?;
     let summary = summary_json(where_, sweep, &cost, &paths, limit, cfg);
     let write = |name: &str, text: &str| {
         std::fs::write(dir.join(name), text)

@@ -126,7 +126,7 @@ impl Tuning {
             model: SensitivityModel::new(&k.model, k.spec.derivative).map_err(|e| e.0)?,
             mode: k.spec.mode,
             cfg,
-            limit: k.kappa_over_eps_limit()?,
+            limit: k.kappa_over_eps_limit(0.0)?,
             scan: Some(VecDeque::new()),
             best: None,
             tuner: SelfTuner::new(cfg),
