@@ -18,7 +18,7 @@ pub use wire_enum::UnknownValue;
 pub use services::{AxisPorts, IpcError, Topic};
 
 /// Version of the wire protocol: bumped whenever a message or a service's meaning changes.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// Longest axis name, bytes.
 pub const MAX_AXIS_LEN: usize = 32;
@@ -76,6 +76,12 @@ pub mod encoder_flags {
     /// The plant applied its safe input (zero force) in the period before this sample
     /// because no command for that period arrived in time.
     pub const NO_COMMAND: u32 = 1;
+    /// The drive reports a fault; [`EncoderSample::reserved`](super::EncoderSample) holds
+    /// its error code (CiA 402 0x603F). The loop faults at once.
+    pub const DRIVE_FAULT: u32 = 2;
+    /// The fieldbus did not bring this sample (lost frame, wrong working counter, a
+    /// SubDevice out of Op): the position is the last good one. A bad cycle for the loop.
+    pub const BUS_FAULT: u32 = 4;
 }
 
 /// A position sample of the plant, published once per cycle by the plant side (emulator or
@@ -93,8 +99,15 @@ pub struct EncoderSample {
     pub applied_force_n: f64,
     /// [`encoder_flags`].
     pub flags: u32,
-    /// Padding, zero.
+    /// With [`encoder_flags::DRIVE_FAULT`]: the drive's error code (0x603F); else zero.
     pub reserved: u32,
+}
+
+impl EncoderSample {
+    /// The drive's error code, if the sample reports a drive fault.
+    pub fn drive_fault(&self) -> Option<u16> {
+        (self.flags & encoder_flags::DRIVE_FAULT != 0).then_some(self.reserved as u16)
+    }
 }
 
 /// Flags of an [`ActuatorCommand`].
@@ -245,6 +258,11 @@ wire_enum! {
         NonFiniteCommand = 8 => "non-finite command",
         /// The external setpoint stream stopped or went stale.
         StaleSetpoint = 9 => "stale external setpoint",
+        /// The drive reported a fault (its error code is in the status's fault detail).
+        DriveFault = 10 => "drive fault",
+        /// The plant side's fieldbus stopped bringing samples (lost frames, wrong working
+        /// counter, a SubDevice out of Op).
+        BusFault = 11 => "fieldbus fault",
     }
 }
 

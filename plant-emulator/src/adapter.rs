@@ -34,6 +34,39 @@ pub trait Hardware {
     fn drive_safe(&mut self, force_n: f64, at_ns: u64) {
         self.drive(force_n, at_ns);
     }
+    /// What the I/O reports beside the position of the last latch (a drive's fault, a
+    /// fieldbus that did not bring the sample): added to the sample's flags.
+    fn status(&self) -> SampleStatus {
+        SampleStatus::default()
+    }
+}
+
+/// What a [`Hardware`] reports with a sample: [`encoder_flags`] bits and, with
+/// `DRIVE_FAULT`, the drive's error code.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SampleStatus {
+    /// [`encoder_flags`] bits.
+    pub flags: u32,
+    /// The drive's error code.
+    pub fault_code: u32,
+}
+
+impl SampleStatus {
+    /// A drive fault with its error code.
+    pub fn drive_fault(code: u16) -> Self {
+        Self {
+            flags: encoder_flags::DRIVE_FAULT,
+            fault_code: u32::from(code),
+        }
+    }
+
+    /// The bus did not bring the sample.
+    pub fn bus_fault() -> Self {
+        Self {
+            flags: encoder_flags::BUS_FAULT,
+            fault_code: 0,
+        }
+    }
 }
 
 /// What to do with a sample about to be published (fault injection; a hardware adapter
@@ -463,7 +496,12 @@ fn run_own_clock<H: Hardware, F: SampleFilter>(
     let mut k: u64 = 0;
     let mut t = now_ns();
     let mut y = hw.latch_m(t);
-    publish(filter, encoder, sample(k, t, y, cmds), &mut cmds.counters);
+    publish(
+        filter,
+        encoder,
+        sample(k, t, y, cmds, hw),
+        &mut cmds.counters,
+    );
     while !stop.load(Ordering::Relaxed) {
         sleep_until(t + period);
         let woke = now_ns();
@@ -483,7 +521,12 @@ fn run_own_clock<H: Hardware, F: SampleFilter>(
             y = hw.latch_m(t);
         }
         cmds.counters.unpublished += due - 1;
-        publish(filter, encoder, sample(k, t, y, cmds), &mut cmds.counters);
+        publish(
+            filter,
+            encoder,
+            sample(k, t, y, cmds, hw),
+            &mut cmds.counters,
+        );
     }
     Ok(())
 }
@@ -510,7 +553,7 @@ fn run_lockstep<H: Hardware, F: SampleFilter>(
     let mut published = publish(
         filter,
         encoder,
-        sample(k, now_ns(), y, cmds),
+        sample(k, now_ns(), y, cmds, hw),
         &mut cmds.counters,
     );
     let mut deadline = published + timeout_ns;
@@ -542,7 +585,7 @@ fn run_lockstep<H: Hardware, F: SampleFilter>(
         published = publish(
             filter,
             encoder,
-            sample(k, now_ns(), y, cmds),
+            sample(k, now_ns(), y, cmds, hw),
             &mut cmds.counters,
         );
         deadline = if cmds.lost() {
@@ -560,14 +603,15 @@ fn run_lockstep<H: Hardware, F: SampleFilter>(
     Ok(())
 }
 
-fn sample(k: u64, t_ns: u64, y: f64, cmds: &Commands) -> EncoderSample {
+fn sample<H: Hardware>(k: u64, t_ns: u64, y: f64, cmds: &Commands, hw: &H) -> EncoderSample {
+    let status = hw.status();
     EncoderSample {
         cycle: k,
         timestamp_ns: t_ns,
         position_m: y,
         applied_force_n: cmds.applied_n,
-        flags: cmds.sample_flags(),
-        reserved: 0,
+        flags: cmds.sample_flags() | status.flags,
+        reserved: status.fault_code,
     }
 }
 

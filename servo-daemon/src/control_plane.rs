@@ -231,11 +231,14 @@ fn fault_text(shared: &Shared) -> String {
     if cause == FaultCause::None {
         return String::new();
     }
-    format!(
-        "{} at cycle {}",
-        cause.name(),
-        t.fault_cycle.load(Ordering::Relaxed)
-    )
+    let at = t.fault_cycle.load(Ordering::Relaxed);
+    match cause {
+        FaultCause::DriveFault => format!(
+            "drive fault {:#06x} at cycle {at}",
+            t.fault_code.load(Ordering::Relaxed)
+        ),
+        _ => format!("{} at cycle {at}", cause.name()),
+    }
 }
 
 fn reply(shared: &Shared, accepted: bool, start_cycle: u64, msg: &str) -> ControlReply {

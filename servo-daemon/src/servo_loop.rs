@@ -19,7 +19,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use ipc_types::{
     ActuatorCommand, EncoderSample, FaultCause, ServoState, SetpointSample, TraceSample,
-    command_flags, services::newest, trace_flags,
+    command_flags, encoder_flags, services::newest, trace_flags,
 };
 
 use crate::ports::LoopPorts;
@@ -117,6 +117,8 @@ pub struct Servo {
     stream_sp: Option<SetpointSample>,
     fault: FaultCause,
     fault_cycle: u64,
+    /// The drive's error code of the last [`FaultCause::DriveFault`].
+    fault_code: u16,
     gains_version: u64,
     gains_cycle: u64,
     /// The trace records of the cycles the last catch-up stepped through, oldest first
@@ -150,6 +152,8 @@ pub struct SampleVerdict {
     pub non_finite: bool,
     /// Stream setpoint stale.
     pub stale_setpoint: bool,
+    /// The plant side's fieldbus did not bring the sample.
+    pub bus_fault: bool,
 }
 
 impl SampleVerdict {
@@ -157,6 +161,8 @@ impl SampleVerdict {
     fn cause(&self) -> FaultCause {
         if self.non_finite {
             FaultCause::NonFiniteSample
+        } else if self.bus_fault {
+            FaultCause::BusFault
         } else if self.out_of_sequence {
             FaultCause::OutOfSequence
         } else if self.stale {
@@ -180,6 +186,8 @@ struct Reading {
     publish: bool,
     /// Cycles the plant latched that the loop never saw, just before this one.
     skipped: u64,
+    /// The drive's error code, if the sample reports a drive fault.
+    drive_fault: Option<u16>,
 }
 
 impl Servo {
@@ -200,6 +208,7 @@ impl Servo {
             stream_sp: None,
             fault: FaultCause::None,
             fault_cycle: 0,
+            fault_code: 0,
             gains_version: 0,
             gains_cycle: 0,
             missed: Vec::with_capacity(p.max_bad_cycles as usize + 1),
@@ -220,6 +229,11 @@ impl Servo {
     /// The last fault and its cycle.
     pub fn fault(&self) -> (FaultCause, u64) {
         (self.fault, self.fault_cycle)
+    }
+
+    /// The drive's error code of the last drive fault.
+    pub fn fault_code(&self) -> u16 {
+        self.fault_code
     }
 
     /// True while a move is being followed at `cycle`.
@@ -361,9 +375,11 @@ impl Servo {
                 y: f64::NAN,
                 publish: self.state == ServoState::Faulted,
                 skipped: 0,
+                drive_fault: None,
             });
         };
         let non_finite = !s.position_m.is_finite();
+        let bus_fault = s.flags & encoder_flags::BUS_FAULT != 0;
         let stale = now_ns.saturating_sub(s.timestamp_ns) > self.p.max_sample_age_ns;
         let (oos, gap) = match self.expected {
             None => (false, 0),
@@ -378,6 +394,7 @@ impl Servo {
             verdict.non_finite = non_finite;
             verdict.out_of_sequence = oos;
             verdict.stale = stale;
+            verdict.bus_fault = bus_fault;
             verdict.missed_count = gap;
         }
         // An out-of-sequence sample is answered (with the held command) for the cycle the
@@ -389,10 +406,11 @@ impl Servo {
         self.expected = Some(cycle.wrapping_add(1));
         Some(Reading {
             cycle,
-            good: !(non_finite || oos || stale),
+            good: !(non_finite || oos || stale || bus_fault),
             y: s.position_m,
             publish: true,
             skipped: gap,
+            drive_fault: s.drive_fault(),
         })
     }
 
@@ -464,6 +482,11 @@ impl Servo {
         verdict: &SampleVerdict,
     ) -> (LawOutput, f64, u32, u32) {
         let mut out = LawOutput::default();
+        if let (ServoState::Enabled, Some(code)) = (self.state, r.drive_fault) {
+            // The drive has stopped driving: no bad-cycle budget, the loop faults at once.
+            self.fault_code = code;
+            self.trip(FaultCause::DriveFault, r.cycle);
+        }
         if self.state == ServoState::Enabled {
             if r.good {
                 self.bad_run = 0;
@@ -867,6 +890,8 @@ fn record(tele: &Telemetry, servo: &Servo, wake: &Wake, v: &SampleVerdict, cycle
     let (cause, at) = servo.fault();
     tele.last_fault.store(cause as u32, Ordering::Relaxed);
     tele.fault_cycle.store(at, Ordering::Relaxed);
+    tele.fault_code
+        .store(u32::from(servo.fault_code()), Ordering::Relaxed);
     let add = |a: &std::sync::atomic::AtomicU64, n: u64| {
         if n > 0 {
             a.fetch_add(n, Ordering::Relaxed);

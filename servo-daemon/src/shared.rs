@@ -182,6 +182,8 @@ pub struct Telemetry {
     pub last_fault: AtomicU32,
     /// Cycle of the last fault.
     pub fault_cycle: AtomicU64,
+    /// The drive's error code of the last drive fault.
+    pub fault_code: AtomicU32,
     /// Counters.
     pub overruns: AtomicU64,
     /// Cycles without a new sample.

@@ -1,0 +1,375 @@
+//! The EtherCAT MainDevice: the one module that knows `ethercrab` (pinned at 0.7.1, whose
+//! API changes between minors). Bring-up (scan, identity, PDO assignment by SDO in PreOp,
+//! SafeOp, Op) and the cyclic exchange, all on the calling thread: the frames go out and
+//! come back on our raw socket with a deadline, so a lost frame costs a bounded wait and
+//! nothing else (no TX/RX thread to hand over to, no executor).
+
+use std::future::Future;
+use std::pin::pin;
+use std::task::{Context, Poll, Waker};
+use std::time::Duration;
+
+use ethercrab::error::Error;
+use ethercrab::subdevice_group::{Op, PreOp};
+use ethercrab::{
+    Command, MainDevice, MainDeviceConfig, PduRx, PduStorage, PduTx, SubDeviceGroup,
+    SubDeviceState, Timeouts,
+};
+
+use crate::raw_socket::RawSocket;
+
+const MAX_SUBDEVICES: usize = 16;
+const MAX_PDI: usize = 256;
+const MAX_FRAMES: usize = 8;
+static STORAGE: PduStorage<MAX_FRAMES, { PduStorage::element_size(1100) }> = PduStorage::new();
+
+type Group<S> = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, ethercrab::DefaultLock, S>;
+
+/// The socket and ethercrab's frame queues: what turns futures into frames on the wire.
+struct Io {
+    sock: RawSocket,
+    tx: PduTx<'static>,
+    rx: PduRx<'static>,
+    buf: [u8; 1600],
+}
+
+impl Io {
+    /// Runs `fut` to completion, or until `deadline_ns` (then `None`, and the frames in
+    /// flight are released with the future). Between polls it sends what ethercrab queued
+    /// and waits for one frame, at most `slice_us` (ethercrab's own timers are polled too).
+    fn run<F: Future>(&mut self, fut: F, deadline_ns: u64, slice_us: u64) -> Option<F::Output> {
+        let mut fut = pin!(fut);
+        let mut cx = Context::from_waker(Waker::noop());
+        loop {
+            if let Poll::Ready(v) = fut.as_mut().poll(&mut cx) {
+                return Some(v);
+            }
+            let mut sent = false;
+            while let Some(frame) = self.tx.next_sendable_frame() {
+                sent = true;
+                // A send that fails (link down) leaves the frame to ethercrab's timeout.
+                let _ = frame.send_blocking(|d| {
+                    self.sock.send(d).map_err(|_| Error::SendFrame)?;
+                    Ok(d.len())
+                });
+            }
+            let now = servo_rt::now_ns();
+            if now >= deadline_ns {
+                return None;
+            }
+            if sent || slice_us > 0 {
+                let wait_us = ((deadline_ns - now) / 1000).min(slice_us.max(1));
+                if let Ok(Some(n)) = self.sock.recv_within_us(&mut self.buf, wait_us) {
+                    // Frames of other MainDevices or late replies are not ours: ignored.
+                    let _ = self.rx.receive_frame(&self.buf[..n]);
+                }
+            }
+        }
+    }
+
+    /// Runs a bring-up step (ethercrab's own timeouts bound it).
+    fn block_on<F: Future>(&mut self, fut: F) -> F::Output {
+        self.run(fut, u64::MAX, 200).expect("no deadline")
+    }
+}
+
+/// A SubDevice as the bus shows it.
+#[derive(Debug, Clone)]
+pub struct SubDeviceInfo {
+    /// Position on the bus.
+    pub position: u16,
+    /// Configured station address.
+    pub address: u16,
+    /// Name from its EEPROM.
+    pub name: String,
+    /// (vendor, product, revision, serial).
+    pub identity: (u32, u32, u32, u32),
+    /// Whether it has a distributed clock.
+    pub dc: bool,
+    /// PDO assignment read back by SDO: (0x1C12 or 0x1C13, [(PDO, [mapping entries])]).
+    pub pdos: Vec<(u16, Vec<(u16, Vec<u32>)>)>,
+}
+
+/// The bus in PreOp, after the scan.
+pub struct Bus {
+    io: Io,
+    md: &'static MainDevice<'static>,
+    group: Group<PreOp>,
+}
+
+fn ethercat_error(what: &str, e: Error) -> String {
+    format!("{what}: {e}")
+}
+
+impl Bus {
+    /// Opens `interface`, scans the bus and takes every SubDevice to PreOp.
+    pub fn scan(interface: &str) -> Result<Self, String> {
+        let sock = RawSocket::open(interface).map_err(|e| {
+            format!("{interface}: cannot open a raw EtherCAT socket: {e} (needs CAP_NET_RAW)")
+        })?;
+        let (tx, rx, pdu_loop) = STORAGE
+            .try_split()
+            .map_err(|_| "the EtherCAT frame storage is already in use".to_string())?;
+        let timeouts = Timeouts {
+            state_transition: Duration::from_secs(3),
+            pdu: Duration::from_millis(30),
+            mailbox_response: Duration::from_millis(500),
+            ..Timeouts::default()
+        };
+        let config = MainDeviceConfig {
+            dc_static_sync_iterations: 1000,
+            ..MainDeviceConfig::default()
+        };
+        let md: &'static MainDevice<'static> =
+            Box::leak(Box::new(MainDevice::new(pdu_loop, timeouts, config)));
+        let mut io = Io {
+            sock,
+            tx,
+            rx,
+            buf: [0; 1600],
+        };
+        let group = io
+            .block_on(md.init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercrab::std::ethercat_now))
+            .map_err(|e| ethercat_error(&format!("{interface}: scan"), e))?;
+        if group.len() == 0 {
+            return Err(format!(
+                "{interface}: no EtherCAT SubDevice answered (check the cable and the interface)"
+            ));
+        }
+        Ok(Self { io, md, group })
+    }
+
+    /// Every SubDevice, with its PDO assignment read back by SDO.
+    pub fn describe(&mut self) -> Result<Vec<SubDeviceInfo>, String> {
+        let md = self.md;
+        let mut out = Vec::new();
+        for (position, sd) in self.group.iter(md).enumerate() {
+            let id = sd.identity();
+            let mut pdos = Vec::new();
+            for assign in [0x1c12u16, 0x1c13] {
+                let read = async {
+                    let n: u8 = sd.sdo_read(assign, 0).await?;
+                    let mut list = Vec::new();
+                    for i in 1..=n {
+                        let pdo: u16 = sd.sdo_read(assign, i).await?;
+                        let m: u8 = sd.sdo_read(pdo, 0).await?;
+                        let mut entries = Vec::new();
+                        for j in 1..=m {
+                            entries.push(sd.sdo_read::<u32>(pdo, j).await?);
+                        }
+                        list.push((pdo, entries));
+                    }
+                    Ok::<_, Error>(list)
+                };
+                let list = self
+                    .io
+                    .block_on(read)
+                    .map_err(|e| ethercat_error(&format!("{}: SDO {assign:#06x}", sd.name()), e))?;
+                pdos.push((assign, list));
+            }
+            out.push(SubDeviceInfo {
+                position: position as u16,
+                address: sd.configured_address(),
+                name: sd.name().to_string(),
+                identity: (id.vendor_id, id.product_id, id.revision, id.serial),
+                dc: sd.dc_support().any(),
+                pdos,
+            });
+        }
+        Ok(out)
+    }
+
+    /// Writes a PDO assignment by SDO (PreOp): `pdo` (0x1600 or 0x1A00) with `entries`,
+    /// assigned alone to `assign` (0x1C12 or 0x1C13) of the SubDevice at `position`.
+    pub fn assign_pdo(
+        &mut self,
+        position: u16,
+        assign: u16,
+        pdo: u16,
+        entries: &[u32],
+    ) -> Result<(), String> {
+        let md = self.md;
+        let sd = self
+            .group
+            .subdevice(md, usize::from(position))
+            .map_err(|e| ethercat_error(&format!("SubDevice {position}"), e))?;
+        let write = async {
+            sd.sdo_write(assign, 0, 0u8).await?;
+            sd.sdo_write(pdo, 0, 0u8).await?;
+            for (i, e) in entries.iter().enumerate() {
+                sd.sdo_write(pdo, i as u8 + 1, *e).await?;
+            }
+            sd.sdo_write(pdo, 0, entries.len() as u8).await?;
+            sd.sdo_write(assign, 1, pdo).await?;
+            sd.sdo_write(assign, 0, 1u8).await
+        };
+        let name = sd.name().to_string();
+        self.io
+            .block_on(write)
+            .map_err(|e| ethercat_error(&format!("{name}: writing PDO {pdo:#06x} by SDO"), e))
+    }
+
+    /// Reads an unsigned object of up to 32 bits by SDO.
+    pub fn sdo_read_u32(&mut self, position: u16, index: u16) -> Result<u32, String> {
+        let md = self.md;
+        let sd = self
+            .group
+            .subdevice(md, usize::from(position))
+            .map_err(|e| ethercat_error(&format!("SubDevice {position}"), e))?;
+        self.io
+            .block_on(sd.sdo_read::<u32>(index, 0))
+            .map_err(|e| ethercat_error(&format!("{}: SDO read {index:#06x}", sd.name()), e))
+    }
+
+    /// Writes a signed 8-bit object by SDO.
+    pub fn sdo_write_i8(&mut self, position: u16, index: u16, v: i8) -> Result<(), String> {
+        let md = self.md;
+        let sd = self
+            .group
+            .subdevice(md, usize::from(position))
+            .map_err(|e| ethercat_error(&format!("SubDevice {position}"), e))?;
+        self.io
+            .block_on(sd.sdo_write(index, 0, v))
+            .map_err(|e| ethercat_error(&format!("{}: SDO write {index:#06x}", sd.name()), e))
+    }
+
+    /// PreOp → SafeOp → Op (frames exchanged on the way, as a drive wants valid outputs
+    /// before Op). A refusal is one line: which SubDevice, which state, its AL status code.
+    pub fn into_op(self, reply_timeout_ns: u64) -> Result<Cyclic, String> {
+        let Bus { mut io, md, group } = self;
+        let names: Vec<(u16, String)> = group
+            .iter(md)
+            .map(|s| (s.configured_address(), s.name().to_string()))
+            .collect();
+        let refused = |io: &mut Io, to: &str, e: Error| {
+            for (addr, name) in &names {
+                let st = io.block_on(async {
+                    let s = Command::fprd(*addr, 0x0130).receive::<u16>(md).await?;
+                    let c = Command::fprd(*addr, 0x0134).receive::<u16>(md).await?;
+                    Ok::<_, Error>((s, c))
+                });
+                if let Ok((s, code)) = st {
+                    if s & 0x10 != 0 {
+                        return format!(
+                            "SubDevice {addr:#06x} ({name}) refused {to}: AL status code {code:#06x} ({})",
+                            ethercrab::AlStatusCode::from(code)
+                        );
+                    }
+                }
+            }
+            format!("bus: going to {to}: {e}")
+        };
+        let safe = match io.block_on(group.into_safe_op(md)) {
+            Ok(g) => g,
+            Err(e) => return Err(refused(&mut io, "SAFE-OP", e)),
+        };
+        let requested = match io.block_on(safe.request_into_op(md)) {
+            Ok(g) => g,
+            Err(e) => return Err(refused(&mut io, "OP", e)),
+        };
+        let deadline = servo_rt::now_ns() + 3_000_000_000;
+        loop {
+            let r = io.block_on(requested.tx_rx(md));
+            match r {
+                Ok(r) if r.all_op() => break,
+                Ok(_) if servo_rt::now_ns() < deadline => {
+                    std::thread::sleep(Duration::from_millis(1))
+                }
+                Ok(_) => return Err(refused(&mut io, "OP", Error::StateTransition)),
+                Err(e) => return Err(refused(&mut io, "OP", e)),
+            }
+        }
+        let group = requested;
+        let expected_wkc = group
+            .iter(md)
+            .map(|s| {
+                let io = s.io_raw();
+                u16::from(!io.inputs().is_empty()) + 2 * u16::from(!io.outputs().is_empty())
+            })
+            .sum();
+        Ok(Cyclic {
+            io,
+            md,
+            group,
+            expected_wkc,
+            reply_timeout_ns,
+        })
+    }
+}
+
+/// What one cyclic exchange saw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exchange {
+    /// Inputs fresh, every SubDevice in Op.
+    Ok,
+    /// The frame did not come back in time (or could not be sent).
+    Lost,
+    /// It came back with this working counter, not the expected one.
+    WrongWkc(u16),
+    /// A SubDevice is not in Op (its AL state).
+    NotOp(u8),
+}
+
+/// The bus in Op: one frame per cycle (LRW of the process data and a read of every
+/// SubDevice's AL status).
+pub struct Cyclic {
+    io: Io,
+    md: &'static MainDevice<'static>,
+    group: Group<Op>,
+    expected_wkc: u16,
+    reply_timeout_ns: u64,
+}
+
+impl Cyclic {
+    /// The process data of the SubDevice at `position`: writes its outputs with `write`,
+    /// exchanges one frame, hands its inputs to `read`.
+    pub fn exchange(
+        &mut self,
+        position: u16,
+        write: impl FnOnce(&mut [u8]),
+        read: impl FnOnce(&[u8]),
+    ) -> Exchange {
+        let md = self.md;
+        let Ok(sd) = self.group.subdevice(md, usize::from(position)) else {
+            return Exchange::Lost;
+        };
+        write(sd.io_raw_mut().outputs());
+        let deadline = servo_rt::now_ns() + self.reply_timeout_ns;
+        let r = match self.io.run(self.group.tx_rx(md), deadline, 0) {
+            None | Some(Err(_)) => return Exchange::Lost,
+            Some(Ok(r)) => r,
+        };
+        if r.working_counter != self.expected_wkc {
+            return Exchange::WrongWkc(r.working_counter);
+        }
+        if let Some(s) = r
+            .subdevice_states
+            .iter()
+            .find(|s| **s != SubDeviceState::Op)
+        {
+            return Exchange::NotOp(u8::from(*s));
+        }
+        read(sd.io_raw().inputs());
+        Exchange::Ok
+    }
+
+    /// The process data lengths of the SubDevice at `position` (outputs, inputs), bytes.
+    pub fn lengths(&self, position: u16) -> Option<(usize, usize)> {
+        let sd = self.group.subdevice(self.md, usize::from(position)).ok()?;
+        let io = sd.io_raw();
+        Some((io.outputs().len(), io.inputs().len()))
+    }
+
+    /// Asks every SubDevice back into Op (after it left it: acknowledging its error), one
+    /// frame, within the reply timeout.
+    pub fn request_op(&mut self) {
+        let md = self.md;
+        let deadline = servo_rt::now_ns() + self.reply_timeout_ns;
+        // AL control: Op with the error acknowledged.
+        let _ = self.io.run(
+            Command::bwr(0x0120).ignore_wkc().send(md, 0x0018u16),
+            deadline,
+            0,
+        );
+    }
+}

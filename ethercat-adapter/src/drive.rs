@@ -1,0 +1,211 @@
+//! The drive as the plant side's [`Hardware`]: each sync instant is one bus cycle (one
+//! frame): the controlword and target torque of the command in effect go out, the
+//! statusword and position come back and are the sample. Bus faults and drive faults are
+//! counted and flagged on the samples; the CiA 402 state machine follows the loop's command.
+
+use plant_emulator::adapter::{Hardware, SampleStatus};
+
+use crate::bus::{Cyclic, Exchange};
+use crate::cia402::{self, DriveState, SafeAction};
+use crate::pdo::{Inputs, Layout, Outputs};
+use crate::scaling::Scaling;
+use crate::stats::Histogram;
+
+/// Modes of operation: cyclic synchronous torque.
+pub const MODE_CST: i8 = 10;
+
+/// Something for the log, off the cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveEvent {
+    /// The drive changed state.
+    State {
+        /// From.
+        from: DriveState,
+        /// To.
+        to: DriveState,
+        /// Its error code 0x603F at the time.
+        error_code: u16,
+    },
+    /// The bus went bad (the first bad cycle of a run).
+    BusFault(Exchange),
+    /// Good frames again after this many bad ones.
+    BusBack(u64),
+}
+
+/// Counters of the bus.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BusCounters {
+    /// Cycles exchanged.
+    pub cycles: u64,
+    /// Frames lost (not back within the reply timeout, or not sent: link down).
+    pub lost_frames: u64,
+    /// Frames back with the wrong working counter.
+    pub wrong_wkc: u64,
+    /// Cycles in which a SubDevice was not in Op.
+    pub not_op: u64,
+    /// Requests to return to Op.
+    pub op_requests: u64,
+}
+
+/// The axis's drive on the bus.
+pub struct EthercatDrive<E: FnMut(DriveEvent)> {
+    bus: Cyclic,
+    position: u16,
+    layout: Layout,
+    scaling: Scaling,
+    safe: SafeAction,
+    /// The loop's command: Enabled (with its force) or safe.
+    want_enabled: bool,
+    force_n: f64,
+    last_cw: u16,
+    inputs: Inputs,
+    state: DriveState,
+    position_m: f64,
+    bad_run: u64,
+    status: SampleStatus,
+    /// Bus counters.
+    pub counters: BusCounters,
+    /// Frame round trip.
+    pub round_trip: Histogram,
+    /// Time between the starts of two bus cycles.
+    pub cycle_time: Histogram,
+    last_cycle_ns: u64,
+    on_event: E,
+}
+
+/// Cycles between two requests to return to Op.
+const OP_REQUEST_EVERY: u64 = 50;
+
+impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
+    /// The drive at `position` on a bus in Op.
+    pub fn new(
+        bus: Cyclic,
+        position: u16,
+        layout: Layout,
+        scaling: Scaling,
+        safe: SafeAction,
+        on_event: E,
+    ) -> Self {
+        Self {
+            bus,
+            position,
+            layout,
+            scaling,
+            safe,
+            want_enabled: false,
+            force_n: 0.0,
+            last_cw: 0,
+            inputs: Inputs::default(),
+            state: DriveState::NotReady,
+            position_m: 0.0,
+            bad_run: 0,
+            status: SampleStatus::default(),
+            counters: BusCounters::default(),
+            round_trip: Histogram::default(),
+            cycle_time: Histogram::default(),
+            last_cycle_ns: 0,
+            on_event,
+        }
+    }
+
+    fn outputs(&self) -> Outputs {
+        let enabled = self.want_enabled && self.state == DriveState::OperationEnabled;
+        Outputs {
+            controlword: cia402::controlword(
+                self.state,
+                self.want_enabled,
+                self.safe,
+                self.last_cw,
+            ),
+            target_torque: if enabled {
+                self.scaling.torque_permille(self.force_n)
+            } else {
+                0
+            },
+            mode: MODE_CST,
+        }
+    }
+
+    /// One bus cycle.
+    fn cycle(&mut self) {
+        let start = servo_rt::now_ns();
+        if self.last_cycle_ns != 0 {
+            self.cycle_time.record(start - self.last_cycle_ns);
+        }
+        self.last_cycle_ns = start;
+        let out = self.outputs();
+        let layout = self.layout;
+        let mut inputs = self.inputs;
+        let result = self.bus.exchange(
+            self.position,
+            |buf| layout.write_outputs(&out, buf),
+            |buf| inputs = layout.inputs(buf),
+        );
+        self.counters.cycles += 1;
+        match result {
+            Exchange::Ok => {
+                self.round_trip.record(servo_rt::now_ns() - start);
+                self.last_cw = out.controlword;
+                self.inputs = inputs;
+                if self.bad_run > 0 {
+                    (self.on_event)(DriveEvent::BusBack(self.bad_run));
+                    self.bad_run = 0;
+                }
+                let state = DriveState::of(inputs.statusword);
+                if state != self.state {
+                    (self.on_event)(DriveEvent::State {
+                        from: self.state,
+                        to: state,
+                        error_code: inputs.error_code,
+                    });
+                    self.state = state;
+                }
+                self.position_m = self.scaling.position_m(inputs.position);
+                self.status = if matches!(state, DriveState::Fault | DriveState::FaultReaction) {
+                    SampleStatus::drive_fault(inputs.error_code)
+                } else {
+                    SampleStatus::default()
+                };
+            }
+            bad => {
+                match bad {
+                    Exchange::Lost => self.counters.lost_frames += 1,
+                    Exchange::WrongWkc(_) => self.counters.wrong_wkc += 1,
+                    _ => self.counters.not_op += 1,
+                }
+                if self.bad_run == 0 {
+                    (self.on_event)(DriveEvent::BusFault(bad));
+                }
+                self.bad_run += 1;
+                if matches!(bad, Exchange::NotOp(_)) && self.bad_run % OP_REQUEST_EVERY == 1 {
+                    self.counters.op_requests += 1;
+                    self.bus.request_op();
+                }
+                // The position is the last one the bus brought; the sample says it is not fresh.
+                self.status = SampleStatus::bus_fault();
+            }
+        }
+    }
+}
+
+impl<E: FnMut(DriveEvent)> Hardware for EthercatDrive<E> {
+    fn latch_m(&mut self, _t_ns: u64) -> f64 {
+        self.cycle();
+        self.position_m
+    }
+
+    fn drive(&mut self, force_n: f64, _at_ns: u64) {
+        // The command goes out with the next frame (one frame per cycle).
+        self.want_enabled = true;
+        self.force_n = force_n;
+    }
+
+    fn drive_safe(&mut self, _force_n: f64, _at_ns: u64) {
+        self.want_enabled = false;
+        self.force_n = 0.0;
+    }
+
+    fn status(&self) -> SampleStatus {
+        self.status
+    }
+}

@@ -1,0 +1,266 @@
+//! ethercat-adapter: drives one axis's servo drive over EtherCAT (CiA 402, CST) for a
+//! servo-daemon, over iceoryx2; or lists the SubDevices of a bus (`probe`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+
+use clap::{Parser, Subcommand};
+use crossbeam_queue::ArrayQueue;
+use ethercat_adapter::bus::{Bus, SubDeviceInfo};
+use ethercat_adapter::drive::{DriveEvent, EthercatDrive};
+use ethercat_adapter::pdo::{Layout, Object};
+use ethercat_adapter::scaling::Scaling;
+use ethercat_adapter::{config, drive};
+use plant_emulator::adapter;
+use tracing::{error, info, warn};
+
+#[global_allocator]
+static GLOBAL: servo_rt::alloc::CountingAlloc = servo_rt::alloc::CountingAlloc;
+
+/// Plant side of one axis on an EtherCAT CiA 402 drive (cyclic synchronous torque).
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Cli {
+    /// The adapter's TOML config (see deploy/config/).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Lists the SubDevices on a bus and their PDO assignment (read by SDO), as a user does
+    /// before writing a config.
+    Probe {
+        /// The network interface of the EtherCAT segment.
+        #[arg(long)]
+        interface: String,
+    },
+}
+
+fn main() -> ExitCode {
+    servo_rt::logging::init();
+    let cli = Cli::parse();
+    let r = match (&cli.command, &cli.config) {
+        (Some(Command::Probe { interface }), _) => probe(interface),
+        (None, Some(c)) => run(c),
+        (None, None) => Err("--config FILE is required".into()),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            error!("{e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn pdo_lines(sd: &SubDeviceInfo) -> Vec<String> {
+    let mut lines = Vec::new();
+    for (assign, list) in &sd.pdos {
+        for (pdo, entries) in list {
+            let e: Vec<String> = entries
+                .iter()
+                .map(|m| format!("{:#06x}:{:02x} {} bits", m >> 16, (m >> 8) & 0xff, m & 0xff))
+                .collect();
+            lines.push(format!(
+                "  {assign:#06x} → PDO {pdo:#06x}: {}",
+                e.join(", ")
+            ));
+        }
+    }
+    lines
+}
+
+fn identity_line(sd: &SubDeviceInfo) -> String {
+    let (v, p, r, s) = sd.identity;
+    format!(
+        "SubDevice {} at {:#06x}: {:?}, vendor {v:#010x}, product {p:#010x}, revision {r:#010x}, serial {s:#010x}, {}",
+        sd.position,
+        sd.address,
+        sd.name,
+        if sd.dc {
+            "distributed clock"
+        } else {
+            "no distributed clock"
+        }
+    )
+}
+
+fn probe(interface: &str) -> Result<(), String> {
+    let mut bus = Bus::scan(interface)?;
+    for sd in bus.describe()? {
+        println!("{}", identity_line(&sd));
+        for l in pdo_lines(&sd) {
+            println!("{l}");
+        }
+    }
+    Ok(())
+}
+
+fn entries(list: &[Object]) -> Vec<u32> {
+    list.iter().map(|o| o.mapping_entry()).collect()
+}
+
+fn log_drive_event(ev: &DriveEvent) {
+    match ev {
+        DriveEvent::State {
+            from,
+            to,
+            error_code,
+        } if *error_code != 0 => warn!(
+            "drive: {} → {} (error code {error_code:#06x})",
+            from.name(),
+            to.name()
+        ),
+        DriveEvent::State { from, to, .. } => info!("drive: {} → {}", from.name(), to.name()),
+        DriveEvent::BusFault(x) => warn!("bus: {x:?}: samples flagged BUS_FAULT until it is back"),
+        DriveEvent::BusBack(n) => info!("bus: back after {n} bad cycles"),
+    }
+}
+
+fn run(path: &std::path::Path) -> Result<(), String> {
+    let cfg = config::load(path).map_err(|e| e.to_string())?;
+    let f = &cfg.file;
+    let at = f.drive.position;
+    let mut bus = Bus::scan(&f.interface)?;
+    let subdevices = bus.describe()?;
+    let sd = subdevices.get(usize::from(at)).ok_or(format!(
+        "{}: drive.position: no SubDevice {at} on {} ({} found)",
+        path.display(),
+        f.interface,
+        subdevices.len()
+    ))?;
+    info!("{}", identity_line(sd));
+    // The PDO assignment is written in PreOp, then read back as the drive holds it.
+    bus.assign_pdo(at, 0x1c12, 0x1600, &entries(&cfg.rx))?;
+    bus.assign_pdo(at, 0x1c13, 0x1a00, &entries(&cfg.tx))?;
+    bus.sdo_write_i8(at, 0x6060, drive::MODE_CST)?;
+    let rated_mnm = bus.sdo_read_u32(at, 0x6076)?;
+    if rated_mnm == 0 {
+        return Err(format!(
+            "{}: rated torque 0x6076 reads 0: cannot scale the torque",
+            sd.name
+        ));
+    }
+    for l in pdo_lines(&bus.describe()?[usize::from(at)]) {
+        info!("PDO assignment read back:{l}");
+    }
+    let scaling = Scaling::new(
+        f.drive.counts_per_m,
+        rated_mnm,
+        f.drive.force_per_nm,
+        f.drive.max_force_n,
+    );
+    let period_ns = cfg.period_ns();
+    let reply_ns = (period_ns as f64 * f.bus.reply_timeout_fraction) as u64;
+    let cyclic = bus.into_op(reply_ns)?;
+    let layout = Layout::new(&cfg.rx, &cfg.tx);
+    if cyclic.lengths(at) != Some(layout.lengths()) {
+        return Err(format!(
+            "{}: process data of {:?} (outputs, inputs) bytes, the config maps {:?}",
+            sd.name,
+            cyclic.lengths(at),
+            layout.lengths()
+        ));
+    }
+    info!(
+        "bus in Op: {} Hz, one frame per cycle, reply timeout {} µs, {:.3} N per per mille of torque",
+        f.rate_hz,
+        reply_ns / 1000,
+        scaling.n_per_permille
+    );
+
+    let stop = servo_rt::signals::install();
+    let timeout_cycles = f.watchdog.command_timeout_cycles;
+    let events = adapter::EventThread::spawn(stop, |ev| info!("{ev:?}"));
+    let drive_events = Arc::new(ArrayQueue::<DriveEvent>::new(256));
+    let logger = {
+        let q = Arc::clone(&drive_events);
+        std::thread::spawn(move || {
+            while !stop.load(Ordering::Relaxed) || !q.is_empty() {
+                while let Some(ev) = q.pop() {
+                    log_drive_event(&ev);
+                }
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+        })
+    };
+    let rt = servo_rt::thread::setup_current(servo_rt::RtRequest {
+        cpu: f.realtime.cpu,
+        priority: f.realtime.priority,
+        prefault_stack_bytes: 0,
+    });
+    if !rt.ok() {
+        warn!(
+            "real-time setup incomplete ({}); running without it",
+            rt.reasons()
+        );
+    }
+    ipc_types::services::cleanup_and_count_alive("");
+    let node = ipc_types::services::node(&format!("ethercat-adapter.{}", f.axis))
+        .map_err(|e| e.to_string())?;
+    let ports = ipc_types::AxisPorts::new(&node, &f.axis);
+    let encoder = ports
+        .encoder()
+        .sole_publisher()
+        .map_err(|e| e.to_string())?;
+    let timing = adapter::Timing {
+        period_ns,
+        command_timeout_cycles: timeout_cycles,
+        pace: adapter::Pace::Own,
+    };
+    let give_up = std::time::Duration::from_nanos(period_ns * timeout_cycles);
+    let mut link = adapter::CommandLink::open(&ports, give_up).map_err(|e| e.to_string())?;
+    let q = Arc::clone(&drive_events);
+    let mut hw = EthercatDrive::new(
+        cyclic,
+        at,
+        layout,
+        scaling,
+        f.drive.safe.action(),
+        move |ev| {
+            let _ = q.push(ev);
+        },
+    );
+    info!(
+        "ethercat-adapter: axis {}, {} on {}",
+        f.axis, sd.name, f.interface
+    );
+    // From here the cyclic thread allocates nothing (counted, reported at the end).
+    servo_rt::alloc::count_this_thread(true);
+    let c = adapter::run(
+        &mut hw,
+        &mut adapter::PassThrough,
+        &encoder,
+        &mut link,
+        timing,
+        stop,
+        |ev| events.push(ev),
+    )
+    .map_err(|e| e.to_string());
+    servo_rt::alloc::count_this_thread(false);
+    stop.store(true, Ordering::Relaxed);
+    events.join();
+    let _ = logger.join();
+    let c = c?;
+    let b = hw.counters;
+    info!(
+        "ethercat-adapter: stopped: {} samples, {} commands ({} late); bus {} cycles, {} lost frames, {} wrong working counters, {} cycles out of Op, {} requests back to Op; cyclic thread allocations {}",
+        c.samples,
+        c.commands,
+        c.late_commands,
+        b.cycles,
+        b.lost_frames,
+        b.wrong_wkc,
+        b.not_op,
+        b.op_requests,
+        servo_rt::alloc::counted()
+    );
+    info!("frame round trip: {}", hw.round_trip.summary());
+    info!("bus cycle time: {}", hw.cycle_time.summary());
+    Ok(())
+}

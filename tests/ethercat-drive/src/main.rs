@@ -1,0 +1,153 @@
+//! TEST FIXTURE, not a product: an emulated EtherCAT CiA 402 servo drive (cyclic synchronous
+//! torque) around the seed-000 wafer stage, a stand-in for hardware in the `ethercat` tests.
+//! It answers real EtherCAT frames (EtherType 0x88A4) on a raw AF_PACKET socket, one
+//! SubDevice at position 0, with no distributed clock.
+//!
+//! ```text
+//! ethercat-drive --interface IF [--control FILE] [--refuse STATE=CODE]
+//! ```
+//!
+//! Faults are injected through the control file, read whenever it changes (looked at every
+//! 10 ms): its words are `fault=0xCODE` (a drive fault with that error code 0x603F, once per
+//! change of the file), `silent` (answer no frame while the word is there) and `wrong-wkc`
+//! (process data answered with a working counter one short). `--refuse safeop=0x001D`
+//! refuses every request into SafeOp (or `preop`, `op`) with that AL status code.
+
+mod coe;
+mod drive;
+mod esc;
+mod sii;
+
+use ethercat_adapter::raw_socket::RawSocket;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+struct Cli {
+    interface: String,
+    control: Option<PathBuf>,
+    refuse: Option<(u8, u16)>,
+}
+
+fn parse_state(s: &str) -> Option<u8> {
+    match s {
+        "preop" => Some(esc::al::PRE_OP),
+        "safeop" => Some(esc::al::SAFE_OP),
+        "op" => Some(esc::al::OP),
+        _ => None,
+    }
+}
+
+fn parse_hex(s: &str) -> Option<u16> {
+    u16::from_str_radix(s.trim_start_matches("0x"), 16).ok()
+}
+
+fn parse() -> Result<Cli, String> {
+    let mut args = std::env::args().skip(1);
+    let mut cli = Cli {
+        interface: String::new(),
+        control: None,
+        refuse: None,
+    };
+    while let Some(a) = args.next() {
+        let mut value = || args.next().ok_or(format!("{a} needs a value"));
+        match a.as_str() {
+            "--interface" => cli.interface = value()?,
+            "--control" => cli.control = Some(value()?.into()),
+            "--refuse" => {
+                let v = value()?;
+                let (s, c) = v.split_once('=').unwrap_or((&v, "0x0011"));
+                cli.refuse = Some((
+                    parse_state(s).ok_or(format!("--refuse: unknown state {s:?}"))?,
+                    parse_hex(c).ok_or(format!("--refuse: bad AL status code {c:?}"))?,
+                ));
+            }
+            other => return Err(format!("unknown argument {other:?}")),
+        }
+    }
+    if cli.interface.is_empty() {
+        return Err("--interface IF is required".into());
+    }
+    Ok(cli)
+}
+
+/// What the control file asks for.
+#[derive(Default)]
+struct Control {
+    text: String,
+    silent: bool,
+}
+
+impl Control {
+    /// Re-reads the file; applies a change to the ESC.
+    fn look(&mut self, path: &PathBuf, esc: &mut esc::Esc) {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        if text == self.text {
+            return;
+        }
+        self.silent = false;
+        esc.faults.wrong_wkc = false;
+        for word in text.split_whitespace() {
+            match word {
+                "silent" => self.silent = true,
+                "wrong-wkc" => esc.faults.wrong_wkc = true,
+                w => {
+                    if let Some(code) = w.strip_prefix("fault=").and_then(parse_hex) {
+                        esc.drive.pending_fault = Some(code);
+                    }
+                }
+            }
+        }
+        eprintln!("ethercat-drive: control file now {:?}", text.trim());
+        self.text = text;
+    }
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    let sock = RawSocket::open(&cli.interface)
+        .map_err(|e| format!("{}: cannot open a raw socket: {e}", cli.interface))?;
+    let mut esc = esc::Esc::new(drive::Drive::new());
+    esc.faults.refuse = cli.refuse;
+    let mut control = Control::default();
+    let mut looked = Instant::now();
+    let mut buf = [0u8; 1600];
+    eprintln!(
+        "ethercat-drive: {} ({:.0} Hz stage) on {}",
+        sii::NAME,
+        1.0 / esc.drive.period_s(),
+        cli.interface
+    );
+    loop {
+        if let Some(path) = &cli.control {
+            if looked.elapsed() > Duration::from_millis(10) {
+                looked = Instant::now();
+                control.look(path, &mut esc);
+            }
+        }
+        let Some(n) = sock
+            .recv_within_us(&mut buf, 10_000)
+            .map_err(|e| e.to_string())?
+        else {
+            continue;
+        };
+        // EtherCAT frames from a MainDevice only (our own answers have the U/L bit set).
+        if n < 16 || buf[12..14] != [0x88, 0xa4] || buf[6] & 0x02 != 0 || control.silent {
+            continue;
+        }
+        let len = (u16::from_le_bytes([buf[14], buf[15]]) & 0x07ff) as usize;
+        let end = (16 + len).min(n);
+        esc.frame(&mut buf[16..end]);
+        buf[6] |= 0x02;
+        sock.send(&buf[..n]).map_err(|e| e.to_string())?;
+    }
+}
+
+fn main() -> ExitCode {
+    match parse().and_then(run) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("ethercat-drive: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
