@@ -36,7 +36,8 @@ struct Io {
 impl Io {
     /// Runs `fut` to completion, or until `deadline_ns` (then `None`, and the frames in
     /// flight are released with the future). Between polls it sends what ethercrab queued
-    /// and waits for one frame, at most `slice_us` (ethercrab's own timers are polled too).
+    /// and waits for one frame, at most `slice_us` (0: until the deadline) so that
+    /// ethercrab's own timers are polled too.
     fn run<F: Future>(&mut self, fut: F, deadline_ns: u64, slice_us: u64) -> Option<F::Output> {
         let mut fut = pin!(fut);
         let mut cx = Context::from_waker(Waker::noop());
@@ -44,9 +45,7 @@ impl Io {
             if let Poll::Ready(v) = fut.as_mut().poll(&mut cx) {
                 return Some(v);
             }
-            let mut sent = false;
             while let Some(frame) = self.tx.next_sendable_frame() {
-                sent = true;
                 // A send that fails (link down) leaves the frame to ethercrab's timeout.
                 let _ = frame.send_blocking(|d| {
                     self.sock.send(d).map_err(|_| Error::SendFrame)?;
@@ -57,12 +56,15 @@ impl Io {
             if now >= deadline_ns {
                 return None;
             }
-            if sent || slice_us > 0 {
-                let wait_us = ((deadline_ns - now) / 1000).min(slice_us.max(1));
-                if let Ok(Some(n)) = self.sock.recv_within_us(&mut self.buf, wait_us) {
-                    // Frames of other MainDevices or late replies are not ours: ignored.
-                    let _ = self.rx.receive_frame(&self.buf[..n]);
-                }
+            let left_us = ((deadline_ns - now) / 1000).max(1);
+            let wait_us = if slice_us > 0 {
+                left_us.min(slice_us)
+            } else {
+                left_us
+            };
+            if let Ok(Some(n)) = self.sock.recv_within_us(&mut self.buf, wait_us) {
+                // Frames of other MainDevices or late replies are not ours: ignored.
+                let _ = self.rx.receive_frame(&self.buf[..n]);
             }
         }
     }

@@ -190,7 +190,10 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
 
 impl<E: FnMut(DriveEvent)> Hardware for EthercatDrive<E> {
     fn latch_m(&mut self, _t_ns: u64) -> f64 {
+        // The bus cycle's allocations are counted (there must be none after bring-up).
+        servo_rt::alloc::count_this_thread(true);
         self.cycle();
+        servo_rt::alloc::count_this_thread(false);
         self.position_m
     }
 

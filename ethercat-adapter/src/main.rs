@@ -230,8 +230,9 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         "ethercat-adapter: axis {}, {} on {}",
         f.axis, sd.name, f.interface
     );
-    // From here the cyclic thread allocates nothing (counted, reported at the end).
-    servo_rt::alloc::count_this_thread(true);
+    // The bus cycles allocate nothing from here: `EthercatDrive` counts them. (iceoryx2
+    // 0.10's `send_copy` allocates one small Rc per sample, in the plant side's contract
+    // code as in the emulator; ipc-types' allocation test leaves sending out too.)
     let c = adapter::run(
         &mut hw,
         &mut adapter::PassThrough,
@@ -242,14 +243,13 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         |ev| events.push(ev),
     )
     .map_err(|e| e.to_string());
-    servo_rt::alloc::count_this_thread(false);
     stop.store(true, Ordering::Relaxed);
     events.join();
     let _ = logger.join();
     let c = c?;
     let b = hw.counters;
     info!(
-        "ethercat-adapter: stopped: {} samples, {} commands ({} late); bus {} cycles, {} lost frames, {} wrong working counters, {} cycles out of Op, {} requests back to Op; cyclic thread allocations {}",
+        "ethercat-adapter: stopped: {} samples, {} commands ({} late); bus {} cycles, {} lost frames, {} wrong working counters, {} cycles out of Op, {} requests back to Op; bus cycle allocations {}",
         c.samples,
         c.commands,
         c.late_commands,
