@@ -46,11 +46,15 @@ impl Io {
                 return Some(v);
             }
             while let Some(frame) = self.tx.next_sendable_frame() {
-                // A send that fails (link down) leaves the frame to ethercrab's timeout.
-                let _ = frame.send_blocking(|d| {
+                // A frame that cannot be sent (link down) stays queued: tried again next
+                // time round, until the deadline or ethercrab's timeout.
+                let sent = frame.send_blocking(|d| {
                     self.sock.send(d).map_err(|_| Error::SendFrame)?;
                     Ok(d.len())
                 });
+                if sent.is_err() {
+                    break;
+                }
             }
             let now = servo_rt::now_ns();
             if now >= deadline_ns {

@@ -56,6 +56,9 @@ pub struct EthercatDrive<E: FnMut(DriveEvent)> {
     safe: SafeAction,
     /// The loop's command: Enabled (with its force) or safe.
     want_enabled: bool,
+    /// Cycles the loop has been asking for the drive, and whether it was in Fault then.
+    enabled_cycles: u64,
+    fault_at_enable: bool,
     force_n: f64,
     last_cw: u16,
     inputs: Inputs,
@@ -72,6 +75,9 @@ pub struct EthercatDrive<E: FnMut(DriveEvent)> {
     last_cycle_ns: u64,
     on_event: E,
 }
+
+/// Cycles the drive has to leave Fault after the loop asked for it (fault reset).
+const RESET_WINDOW: u64 = 20;
 
 /// Cycles between two requests to return to Op.
 const OP_REQUEST_EVERY: u64 = 50;
@@ -93,6 +99,8 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             scaling,
             safe,
             want_enabled: false,
+            enabled_cycles: 0,
+            fault_at_enable: false,
             force_n: 0.0,
             last_cw: 0,
             inputs: Inputs::default(),
@@ -106,6 +114,18 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             last_cycle_ns: 0,
             on_event,
         }
+    }
+
+    /// Whether the samples report the drive's fault: while the loop drives it, except for
+    /// the reset window after the loop was enabled on a drive still in Fault (the operator
+    /// reset the loop; this enable is the drive's fault reset). A fault that stays past the
+    /// window, or comes while driving, faults the loop. While the loop is safe there is
+    /// nothing to report to (it faulted with the code already, or the operator reset it).
+    fn reports_fault(&self, state: DriveState) -> bool {
+        let faulted = matches!(state, DriveState::Fault | DriveState::FaultReaction);
+        faulted
+            && self.want_enabled
+            && !(self.fault_at_enable && self.enabled_cycles <= RESET_WINDOW)
     }
 
     fn outputs(&self) -> Outputs {
@@ -133,6 +153,14 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             self.cycle_time.record(start - self.last_cycle_ns);
         }
         self.last_cycle_ns = start;
+        if self.want_enabled {
+            if self.enabled_cycles == 0 {
+                self.fault_at_enable = self.state == DriveState::Fault;
+            }
+            self.enabled_cycles += 1;
+        } else {
+            self.enabled_cycles = 0;
+        }
         let out = self.outputs();
         let layout = self.layout;
         let mut inputs = self.inputs;
@@ -161,7 +189,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
                     self.state = state;
                 }
                 self.position_m = self.scaling.position_m(inputs.position);
-                self.status = if matches!(state, DriveState::Fault | DriveState::FaultReaction) {
+                self.status = if self.reports_fault(state) {
                     SampleStatus::drive_fault(inputs.error_code)
                 } else {
                     SampleStatus::default()

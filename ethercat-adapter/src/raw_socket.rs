@@ -59,10 +59,18 @@ impl RawSocket {
         self.ifindex
     }
 
-    /// Sends one Ethernet frame.
+    /// Sends one Ethernet frame, without blocking: a link that is down fills the socket's
+    /// buffer and would block the sender forever; the frame is then lost, and counted.
     pub fn send(&self, frame: &[u8]) -> io::Result<()> {
         // SAFETY: frame is a valid buffer of its length.
-        let n = unsafe { libc::send(self.fd.as_raw_fd(), frame.as_ptr().cast(), frame.len(), 0) };
+        let n = unsafe {
+            libc::send(
+                self.fd.as_raw_fd(),
+                frame.as_ptr().cast(),
+                frame.len(),
+                libc::MSG_DONTWAIT,
+            )
+        };
         check(n as libc::c_int).map(|_| ())
     }
 

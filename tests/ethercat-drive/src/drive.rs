@@ -111,6 +111,13 @@ impl Drive {
         }
     }
 
+    /// The power stage off: the brake holds the stage, Switch On Disabled (a fault stays).
+    pub fn power_off(&mut self) {
+        if self.state != State::Fault {
+            self.state = State::SwitchOnDisabled;
+        }
+    }
+
     /// The stage's period, s.
     pub fn period_s(&self) -> f64 {
         self.period_s
@@ -120,6 +127,7 @@ impl Drive {
     /// stage for one period; the inputs of the next frame are written back to `od`.
     pub fn cycle(&mut self, od: &mut Dictionary) {
         let cw = od.get(0x6040) as u16;
+        let shown = self.state;
         self.state = match self.pending_fault.take() {
             Some(code) => {
                 od.set(0x603f, u32::from(code));
@@ -142,8 +150,8 @@ impl Drive {
         } else {
             // Not enabled (or quick stop, fault): the brake holds the stage.
             self.stage.hold();
-            if self.state == State::QuickStopActive {
-                // Standing: quick stop option 2, to Switch On Disabled.
+            if self.state == State::QuickStopActive && shown == State::QuickStopActive {
+                // Standing (and shown for a cycle): quick stop option 2, to Switch On Disabled.
                 self.state = State::SwitchOnDisabled;
             }
         }

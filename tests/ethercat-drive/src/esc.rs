@@ -20,6 +20,8 @@ pub mod al {
 
 /// AL status code of a refused state change (ETG1000.6 table 11).
 pub const AL_INVALID_STATE_CHANGE: u16 = 0x0011;
+/// AL status code of the sync manager watchdog (no process data for its time in Op).
+pub const AL_SM_WATCHDOG: u16 = 0x001b;
 
 /// Faults injected into the ESC itself.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -75,6 +77,11 @@ impl Esc {
 
     fn put16(&mut self, a: u16, v: u16) {
         self.mem[a as usize..a as usize + 2].copy_from_slice(&v.to_le_bytes());
+    }
+
+    /// Whether the AL state is Op.
+    pub fn in_op(&self) -> bool {
+        self.state() == al::OP
     }
 
     fn state(&self) -> u8 {
@@ -237,6 +244,15 @@ impl Esc {
             }
             (_, Some((_, code))) => self.refuse(now, code),
             (false, None) => self.refuse(now, AL_INVALID_STATE_CHANGE),
+        }
+    }
+
+    /// No process data for the watchdog's time: from Op to SafeOp with an error, and the
+    /// drive's power stage off, as a real drive does when its master goes quiet.
+    pub fn watchdog_expired(&mut self) {
+        if self.state() == al::OP {
+            self.refuse(al::SAFE_OP, AL_SM_WATCHDOG);
+            self.drive.power_off();
         }
     }
 

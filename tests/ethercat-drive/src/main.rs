@@ -11,7 +11,9 @@
 //! 10 ms): its words are `fault=0xCODE` (a drive fault with that error code 0x603F, once per
 //! change of the file), `silent` (answer no frame while the word is there) and `wrong-wkc`
 //! (process data answered with a working counter one short). `--refuse safeop=0x001D`
-//! refuses every request into SafeOp (or `preop`, `op`) with that AL status code.
+//! refuses every request into SafeOp (or `preop`, `op`) with that AL status code. In Op
+//! without process data for 100 ms (the sync manager watchdog) it falls to SafeOp with AL
+//! status code 0x001B and switches its power stage off.
 
 mod coe;
 mod drive;
@@ -103,6 +105,9 @@ impl Control {
     }
 }
 
+/// The sync manager watchdog: Op without process data for this long falls to SafeOp.
+const SM_WATCHDOG: Duration = Duration::from_millis(100);
+
 fn run(cli: Cli) -> Result<(), String> {
     let sock = RawSocket::open(&cli.interface)
         .map_err(|e| format!("{}: cannot open a raw socket: {e}", cli.interface))?;
@@ -110,6 +115,8 @@ fn run(cli: Cli) -> Result<(), String> {
     esc.faults.refuse = cli.refuse;
     let mut control = Control::default();
     let mut looked = Instant::now();
+    let mut last_pd = Instant::now();
+    let mut was_op = false;
     let mut buf = [0u8; 1600];
     eprintln!(
         "ethercat-drive: {} ({:.0} Hz stage) on {}",
@@ -124,6 +131,14 @@ fn run(cli: Cli) -> Result<(), String> {
                 control.look(path, &mut esc);
             }
         }
+        // The watchdog runs from the entry into Op or the last process data.
+        if esc.in_op() && !was_op {
+            last_pd = Instant::now();
+        }
+        was_op = esc.in_op();
+        if last_pd.elapsed() > SM_WATCHDOG {
+            esc.watchdog_expired();
+        }
         let Some(n) = sock
             .recv_within_us(&mut buf, 10_000)
             .map_err(|e| e.to_string())?
@@ -136,7 +151,9 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         let len = (u16::from_le_bytes([buf[14], buf[15]]) & 0x07ff) as usize;
         let end = (16 + len).min(n);
-        esc.frame(&mut buf[16..end]);
+        if esc.frame(&mut buf[16..end]) {
+            last_pd = Instant::now();
+        }
         buf[6] |= 0x02;
         sock.send(&buf[..n]).map_err(|e| e.to_string())?;
     }

@@ -1,0 +1,482 @@
+//! The EtherCAT adapter against the emulated CiA 402 drive (`tests/ethercat-drive`, a test
+//! fixture) over a veth pair: each test has its own network namespace with the drive in it,
+//! and the adapter and servo-daemon outside (shared memory is not network-namespaced).
+//! Needs root (netns, raw sockets). Every test's name says `ethercat`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use servo_tests::*;
+
+/// A private network namespace holding one end of a veth pair; the other end is in ours.
+/// Removed on drop (also when the test fails).
+struct Netns {
+    name: String,
+    /// Our end: the adapter's interface.
+    main_if: String,
+    /// The drive's end, in the namespace.
+    drive_if: String,
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("ip: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+impl Netns {
+    fn new() -> Self {
+        static N: AtomicU32 = AtomicU32::new(0);
+        let id = format!(
+            "{}{}",
+            std::process::id() % 100_000,
+            N.fetch_add(1, Ordering::Relaxed)
+        );
+        let ns = Netns {
+            name: format!("ecat{id}"),
+            main_if: format!("ecm{id}"),
+            drive_if: format!("ecs{id}"),
+        };
+        let (n, m, d) = (&ns.name, &ns.main_if, &ns.drive_if);
+        ip(&["netns", "add", n]).expect("a network namespace (run the tests as root)");
+        ip(&["link", "add", m, "type", "veth", "peer", "name", d]).unwrap();
+        ip(&["link", "set", d, "netns", n]).unwrap();
+        ip(&["link", "set", m, "up"]).unwrap();
+        ip(&["-n", n, "link", "set", d, "up"]).unwrap();
+        ns
+    }
+
+    fn link(&self, up: bool) {
+        ip(&["link", "set", &self.main_if, if up { "up" } else { "down" }]).unwrap();
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = ip(&["link", "del", &self.main_if]);
+        let _ = ip(&["netns", "del", &self.name]);
+    }
+}
+
+/// The emulated drive, in the namespace, at SCHED_FIFO on core 0 (it stands in for
+/// hardware, which does not share a CPU with the host); killed on drop.
+struct Drive {
+    child: Child,
+    control: PathBuf,
+}
+
+impl Drive {
+    fn start(ns: &Netns, dir: &Path, extra: &[&str]) -> Self {
+        let control = dir.join("drive.control");
+        std::fs::write(&control, "").unwrap();
+        let log = std::fs::File::create(dir.join("drive.log")).unwrap();
+        let exe = bin("ethercat-drive");
+        let mut args = vec![
+            "netns",
+            "exec",
+            &ns.name,
+            "chrt",
+            "-f",
+            "75",
+            "taskset",
+            "-c",
+            "0",
+            exe.to_str().unwrap(),
+            "--interface",
+            &ns.drive_if,
+            "--control",
+            control.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let child = Command::new("ip")
+            .args(&args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("spawn ethercat-drive");
+        // Its socket is open within a few ms; an adapter that scans earlier retries nothing.
+        std::thread::sleep(Duration::from_millis(300));
+        Drive { child, control }
+    }
+
+    /// Writes the fixture's control file (see tests/ethercat-drive).
+    fn inject(&self, words: &str) {
+        std::fs::write(&self.control, words).unwrap();
+    }
+}
+
+impl Drop for Drive {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+const MAX_BAD_CYCLES: u32 = 250;
+
+fn adapter_config(axis: &str, ifname: &str, pdo: &str) -> String {
+    format!(
+        r#"axis = "{axis}"
+interface = "{ifname}"
+rate_hz = 5000.0
+[drive]
+counts_per_m = 1e9
+force_per_nm = 100.0
+max_force_n = 2000.0
+safe = "quick-stop"
+{pdo}
+[watchdog]
+command_timeout_cycles = 100
+[realtime]
+cpu = 0
+priority = 70
+"#
+    )
+}
+
+/// Daemon (ISMC, 5 kHz, following the plant), then the adapter on the namespace's veth.
+struct EcatStack {
+    dir: PathBuf,
+    daemon: Proc,
+    adapter: Proc,
+}
+
+impl EcatStack {
+    fn start(axis: &str, ns: &Netns, pdo: &str) -> Self {
+        let dir = scratch(axis);
+        let dcfg = write(
+            &dir,
+            "servo.toml",
+            &ismc_daemon_config(axis, RT, MAX_BAD_CYCLES),
+        );
+        let acfg = write(
+            &dir,
+            "ethercat.toml",
+            &adapter_config(axis, &ns.main_if, pdo),
+        );
+        let daemon = Proc::start(
+            "servo-daemon",
+            &["--config", dcfg.to_str().unwrap()],
+            dir.join("servo.log"),
+        );
+        status(axis, Duration::from_secs(10));
+        let adapter = Proc::start(
+            "ethercat-adapter",
+            &["--config", acfg.to_str().unwrap()],
+            dir.join("adapter.log"),
+        );
+        wait_log(&adapter, "ethercat-adapter: axis", Duration::from_secs(20));
+        EcatStack {
+            dir,
+            daemon,
+            adapter,
+        }
+    }
+
+    /// Stops the daemon, then the adapter (SIGTERM: it logs its counters); returns its log.
+    fn stop(mut self, axis: &str) -> String {
+        command_ok(axis, &["shutdown"]);
+        self.daemon.wait(Duration::from_secs(10));
+        assert_eq!(
+            self.adapter.terminate(Duration::from_secs(10)),
+            Some(0),
+            "{}",
+            self.adapter.log_text()
+        );
+        let _ = &self.dir;
+        self.adapter.log_text()
+    }
+}
+
+/// Waits until `p`'s log holds `what` (fails with the log if it exits or times out).
+fn wait_log(p: &Proc, what: &str, timeout: Duration) -> String {
+    let t0 = Instant::now();
+    loop {
+        let log = p.log_text();
+        if log.contains(what) {
+            return log;
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "no {what:?} within {timeout:?} in:\n{log}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The number after `key` in a log line, e.g. "3 lost frames" → `count(log, "lost frames")`.
+fn count_before(log: &str, key: &str) -> u64 {
+    let at = log
+        .rfind(key)
+        .unwrap_or_else(|| panic!("no {key:?} in {log}"));
+    log[..at]
+        .split_whitespace()
+        .last()
+        .unwrap()
+        .trim_matches(',')
+        .parse()
+        .unwrap()
+}
+
+fn lines_in_order(log: &str, wanted: &[&str]) -> Result<(), String> {
+    let mut from = 0;
+    for w in wanted {
+        match log[from..].find(w) {
+            Some(i) => from += i + w.len(),
+            None => return Err(format!("{w:?} missing or out of order in:\n{log}")),
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn ethercat_bring_up_assigns_the_configured_pdos_by_sdo_and_walks_cia402_in_order() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-bringup");
+    let ns = Netns::new();
+    let _drive = Drive::start(&ns, &scratch(&axis), &[]);
+    // Not the default mapping: what is read back must be what this config asked for.
+    let pdo = r#"[pdo]
+rx = ["target-torque", "controlword"]
+tx = ["statusword", "position-actual", "error-code"]"#;
+    let stack = EcatStack::start(&axis, &ns, pdo);
+    let log = stack.adapter.log_text();
+    assert!(
+        log.contains("0x1c12 → PDO 0x1600: 0x6071:00 16 bits, 0x6040:00 16 bits\n"),
+        "{log}"
+    );
+    assert!(
+        log.contains(
+            "0x1c13 → PDO 0x1a00: 0x6041:00 16 bits, 0x6064:00 32 bits, 0x603f:00 16 bits\n"
+        ),
+        "{log}"
+    );
+    command_ok(&axis, &["enable"]);
+    wait_log(
+        &stack.adapter,
+        "→ Operation Enabled",
+        Duration::from_secs(5),
+    );
+    command_ok(&axis, &["disable"]);
+    let log = wait_log(&stack.adapter, "Quick Stop Active", Duration::from_secs(5));
+    lines_in_order(
+        &log,
+        &[
+            "drive: Not Ready To Switch On → Switch On Disabled",
+            "drive: Switch On Disabled → Ready To Switch On",
+            "drive: Ready To Switch On → Switched On",
+            "drive: Switched On → Operation Enabled",
+            "drive: Operation Enabled → Quick Stop Active",
+        ],
+    )
+    .unwrap();
+    let log = stack.stop(&axis);
+    assert_eq!(
+        count_before(&log, "bus cycle allocations").to_string(),
+        "0",
+        "{log}"
+    );
+}
+
+#[test]
+fn ethercat_drive_refusing_safe_op_gives_one_clear_line() {
+    let axis = axis("ecat-refuse");
+    let ns = Netns::new();
+    let dir = scratch(&axis);
+    let _drive = Drive::start(&ns, &dir, &["--refuse", "safeop=0x001d"]);
+    let acfg = write(
+        &dir,
+        "ethercat.toml",
+        &adapter_config(&axis, &ns.main_if, ""),
+    );
+    let out = run("ethercat-adapter", &["--config", acfg.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    let last = err.lines().last().unwrap_or_default();
+    assert!(
+        last.contains("SubDevice 0x1000")
+            && last.contains("refused SAFE-OP: AL status code 0x001d"),
+        "{err}"
+    );
+}
+
+#[test]
+fn ethercat_adapter_config_errors_name_the_file_the_key_and_the_reason() {
+    let axis = axis("ecat-config");
+    let dir = scratch(&axis);
+    let bad = adapter_config(
+        &axis,
+        "lo",
+        "[pdo]\nrx = [\"controlword\"]\ntx = [\"statusword\", \"position-actual\"]",
+    );
+    let p = write(&dir, "bad.toml", &bad);
+    let out = run("ethercat-adapter", &["--config", p.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains(&format!("{}: pdo.rx: must map target-torque", p.display())),
+        "{err}"
+    );
+}
+
+/// The daemon's status once the wafer-exchange move to `target_m` is done.
+fn move_and_settle(axis: &str, target_m: f64) -> serde_json::Value {
+    command_ok(axis, &["move", "--to", &target_m.to_string()]);
+    std::thread::sleep(Duration::from_millis(1500));
+    wait_status(axis, Duration::from_secs(5), "the move settled", |s| {
+        s["state"] != "enabled" || (s["position_m"].as_f64().unwrap() - target_m).abs() < 1e-6
+    })
+}
+
+#[test]
+fn ethercat_closed_loop_wafer_exchange_move_completes() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-move");
+    let ns = Netns::new();
+    let _drive = Drive::start(&ns, &scratch(&axis), &[]);
+    let stack = EcatStack::start(&axis, &ns, "");
+    command_ok(&axis, &["enable"]);
+    let there = move_and_settle(&axis, 0.2);
+    assert_eq!(there["state"], "enabled", "{there}");
+    let back = move_and_settle(&axis, 0.0);
+    assert_eq!(back["state"], "enabled", "{back}");
+    assert!(back["error_m"].as_f64().unwrap().abs() < 1e-6, "{back}");
+    eprintln!(
+        "ethercat move: {} cycles, command delay p50 {} p99 {} µs, missed {}",
+        back["cycles"],
+        back["command_delay"]["p50_us"],
+        back["command_delay"]["p99_us"],
+        back["missed_samples"]
+    );
+    let log = stack.stop(&axis);
+    for l in log
+        .lines()
+        .filter(|l| l.contains("round trip") || l.contains("stopped:") || l.contains("cycle time"))
+    {
+        eprintln!("{l}");
+    }
+    assert_eq!(
+        count_before(&log, "bus cycle allocations").to_string(),
+        "0",
+        "{log}"
+    );
+}
+
+#[test]
+fn ethercat_drive_fault_faults_the_loop_with_its_error_code() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-dfault");
+    let ns = Netns::new();
+    let drive = Drive::start(&ns, &scratch(&axis), &[]);
+    let stack = EcatStack::start(&axis, &ns, "");
+    command_ok(&axis, &["enable"]);
+    wait_log(
+        &stack.adapter,
+        "→ Operation Enabled",
+        Duration::from_secs(5),
+    );
+    drive.inject("fault=0x7500");
+    let st = wait_status(&axis, Duration::from_secs(5), "the drive fault", |s| {
+        s["state"] == "faulted"
+    });
+    assert_eq!(st["last_fault"], "drive fault", "{st}");
+    assert!(
+        st["fault_detail"]
+            .as_str()
+            .unwrap()
+            .starts_with("drive fault 0x7500"),
+        "{st}"
+    );
+    wait_log(
+        &stack.adapter,
+        "Operation Enabled → Fault (error code 0x7500)",
+        Duration::from_secs(2),
+    );
+    // Reset and enable: the adapter resets the drive's fault and walks it back.
+    drive.inject("");
+    command_ok(&axis, &["reset"]);
+    command_ok(&axis, &["enable"]);
+    wait_status(&axis, Duration::from_secs(5), "enabled again", |s| {
+        s["state"] == "enabled"
+    });
+    stack.stop(&axis);
+}
+
+#[test]
+fn ethercat_link_down_mid_move_faults_in_the_configured_cycles_and_recovers_after_reset() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-link");
+    let ns = Netns::new();
+    let _drive = Drive::start(&ns, &scratch(&axis), &[]);
+    let stack = EcatStack::start(&axis, &ns, "");
+    command_ok(&axis, &["enable"]);
+    command_ok(&axis, &["move", "--to", "0.2"]);
+    std::thread::sleep(Duration::from_millis(100));
+    let before = status(&axis, Duration::from_secs(5))["cycle"]
+        .as_u64()
+        .unwrap();
+    ns.link(false);
+    let st = wait_status(&axis, Duration::from_secs(5), "the fault", |s| {
+        s["state"] == "faulted"
+    });
+    assert_eq!(st["last_fault"], "fieldbus fault", "{st}");
+    let after = st["fault_cycle"].as_u64().unwrap() - before;
+    // The watchdog's cycles, plus the few between reading the cycle and the link going down.
+    assert!(
+        after > u64::from(MAX_BAD_CYCLES) && after < u64::from(MAX_BAD_CYCLES) + 2500,
+        "faulted {after} cycles after the link went down: {st}"
+    );
+    ns.link(true);
+    // The drive's watchdog took it out of Op; the adapter brings it back once frames flow.
+    wait_log(&stack.adapter, "bus: back after", Duration::from_secs(5));
+    command_ok(&axis, &["reset"]);
+    command_ok(&axis, &["enable"]);
+    wait_status(&axis, Duration::from_secs(5), "enabled again", |s| {
+        s["state"] == "enabled"
+    });
+    let log = stack.stop(&axis);
+    assert!(
+        count_before(&log, "lost frames") > u64::from(MAX_BAD_CYCLES),
+        "{log}"
+    );
+}
+
+#[test]
+fn ethercat_wrong_working_counter_faults_after_the_configured_count() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-wkc");
+    let ns = Netns::new();
+    let drive = Drive::start(&ns, &scratch(&axis), &[]);
+    let stack = EcatStack::start(&axis, &ns, "");
+    command_ok(&axis, &["enable"]);
+    wait_log(
+        &stack.adapter,
+        "→ Operation Enabled",
+        Duration::from_secs(5),
+    );
+    drive.inject("wrong-wkc");
+    let st = wait_status(&axis, Duration::from_secs(5), "the fault", |s| {
+        s["state"] == "faulted"
+    });
+    assert_eq!(st["last_fault"], "fieldbus fault", "{st}");
+    drive.inject("");
+    let log = stack.stop(&axis);
+    assert!(log.contains("bus: WrongWkc(2)"), "{log}");
+    assert!(
+        count_before(&log, "wrong working counters") > u64::from(MAX_BAD_CYCLES),
+        "{log}"
+    );
+}
