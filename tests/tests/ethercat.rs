@@ -217,7 +217,7 @@ fn wait_log(p: &Proc, what: &str, timeout: Duration) -> String {
     }
 }
 
-/// The number after `key` in a log line, e.g. "3 lost frames" → `count(log, "lost frames")`.
+/// The number before `key` in the log's last line with it ("3 lost frames").
 fn count_before(log: &str, key: &str) -> u64 {
     let at = log
         .rfind(key)
@@ -225,6 +225,21 @@ fn count_before(log: &str, key: &str) -> u64 {
     log[..at]
         .split_whitespace()
         .last()
+        .unwrap()
+        .trim_matches(',')
+        .parse()
+        .unwrap()
+}
+
+/// The number after `key` ("bus cycle allocations 0").
+fn count_after(log: &str, key: &str) -> u64 {
+    let at = log
+        .rfind(key)
+        .unwrap_or_else(|| panic!("no {key:?} in {log}"))
+        + key.len();
+    log[at..]
+        .split_whitespace()
+        .next()
         .unwrap()
         .trim_matches(',')
         .parse()
@@ -284,11 +299,7 @@ tx = ["statusword", "position-actual", "error-code"]"#;
     )
     .unwrap();
     let log = stack.stop(&axis);
-    assert_eq!(
-        count_before(&log, "bus cycle allocations").to_string(),
-        "0",
-        "{log}"
-    );
+    assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
 }
 
 #[test]
@@ -368,11 +379,7 @@ fn ethercat_closed_loop_wafer_exchange_move_completes() {
     {
         eprintln!("{l}");
     }
-    assert_eq!(
-        count_before(&log, "bus cycle allocations").to_string(),
-        "0",
-        "{log}"
-    );
+    assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
 }
 
 #[test]
