@@ -10,10 +10,10 @@ trap 'rm -rf "$root"' EXIT
 fail() { echo "check-install: $*" >&2; exit 1; }
 
 "$here/install.sh" --prefix "$root/p" --no-user > "$root/first.log"
-for b in servo-daemon plant-emulator tuner-client recorder; do
+for b in servo-daemon plant-emulator tuner-client recorder ethercat-adapter; do
   [ -x "$root/p/bin/$b" ] || fail "binary $b did not land"
 done
-for u in servo-daemon@.service plant-emulator@.service recorder@.service servo.target; do
+for u in servo-daemon@.service plant-emulator@.service ethercat-adapter@.service recorder@.service servo.target; do
   f="$root/p/lib/systemd/system/$u"
   [ -f "$f" ] || fail "unit $u did not land"
   if grep -q '/usr/local/bin/' "$f"; then fail "$u still names /usr/local/bin"; fi
@@ -24,6 +24,9 @@ grep -q "^ExecStart=$root/p/bin/servo-daemon --config $root/p/etc/servo/%i.servo
   || fail "servo-daemon@.service does not start the installed daemon"
 for key in Type=notify WatchdogSec= CPUSchedulingPolicy=fifo CPUSchedulingPriority= CPUAffinity= LimitRTPRIO= LimitMEMLOCK=infinity RemoveIPC=no Restart=on-failure StartLimitBurst= User=servo; do
   grep -q "^$key" "$root/p/lib/systemd/system/servo-daemon@.service" || fail "servo-daemon@.service lacks $key"
+done
+for key in AmbientCapabilities=CAP_NET_RAW CapabilityBoundingSet=CAP_NET_RAW CPUSchedulingPolicy=fifo CPUAffinity= User=servo RemoveIPC=no; do
+  grep -q "^$key" "$root/p/lib/systemd/system/ethercat-adapter@.service" || fail "ethercat-adapter@.service lacks $key"
 done
 for c in wafer-x.servo.toml wafer-x.plant.toml wafer-ismc.servo.toml linear-pfvsta.servo.toml; do
   [ -f "$root/p/etc/servo/$c" ] || fail "config $c did not land"

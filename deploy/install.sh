@@ -41,7 +41,7 @@ fi
 bin="$prefix/bin"
 doc="$prefix/share/doc/servo"
 user=servo
-binaries=(servo-daemon plant-emulator tuner-client recorder)
+binaries=(servo-daemon plant-emulator tuner-client recorder ethercat-adapter)
 
 run() {
   if [ "$dry" = 1 ]; then printf 'would: %s\n' "$*"; else "$@"; fi

@@ -83,22 +83,13 @@ impl Drive {
         std::fs::write(&control, "").unwrap();
         let log = std::fs::File::create(dir.join("drive.log")).unwrap();
         let exe = bin("ethercat-drive");
-        let mut args = vec![
-            "netns",
-            "exec",
-            &ns.name,
-            "chrt",
-            "-f",
-            "75",
-            "taskset",
-            "-c",
-            "0",
-            exe.to_str().unwrap(),
-            "--interface",
-            &ns.drive_if,
-            "--control",
-            control.to_str().unwrap(),
-        ];
+        let mut args: Vec<&str> = vec!["netns", "exec", &ns.name];
+        // SCHED_FIFO on core 0 where util-linux has the tools (CI's VM does).
+        if Command::new("chrt").arg("--version").output().is_ok() {
+            args.extend(["chrt", "-f", "75", "taskset", "-c", "0"]);
+        }
+        args.extend([exe.to_str().unwrap(), "--interface", &ns.drive_if]);
+        args.extend(["--control", control.to_str().unwrap()]);
         args.extend_from_slice(extra);
         let child = Command::new("ip")
             .args(&args)

@@ -13,7 +13,8 @@
 //! (process data answered with a working counter one short). `--refuse safeop=0x001D`
 //! refuses every request into SafeOp (or `preop`, `op`) with that AL status code. In Op
 //! without process data for 100 ms (the sync manager watchdog) it falls to SafeOp with AL
-//! status code 0x001B and switches its power stage off.
+//! status code 0x001B and switches its power stage off. Frames of another EtherCAT header
+//! type than PDUs (1) are echoed unprocessed (the raw ping-pong of the round-trip bench).
 
 mod coe;
 mod drive;
@@ -147,6 +148,13 @@ fn run(cli: Cli) -> Result<(), String> {
         };
         // EtherCAT frames from a MainDevice only (our own answers have the U/L bit set).
         if n < 16 || buf[12..14] != [0x88, 0xa4] || buf[6] & 0x02 != 0 || control.silent {
+            continue;
+        }
+        // Not EtherCAT PDUs (header type 1): echoed as they are, the raw ping-pong that the
+        // round-trip bench compares the drive's answers with.
+        if buf[15] >> 4 != 1 {
+            buf[6] |= 0x02;
+            sock.send(&buf[..n]).map_err(|e| e.to_string())?;
             continue;
         }
         let len = (u16::from_le_bytes([buf[14], buf[15]]) & 0x07ff) as usize;
