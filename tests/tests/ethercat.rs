@@ -140,7 +140,6 @@ priority = 70
 
 /// Daemon (ISMC, 5 kHz, following the plant), then the adapter on the namespace's veth.
 struct EcatStack {
-    dir: PathBuf,
     daemon: Proc,
     adapter: Proc,
 }
@@ -170,11 +169,7 @@ impl EcatStack {
             dir.join("adapter.log"),
         );
         wait_log(&adapter, "ethercat-adapter: axis", Duration::from_secs(20));
-        EcatStack {
-            dir,
-            daemon,
-            adapter,
-        }
+        EcatStack { daemon, adapter }
     }
 
     /// Stops the daemon, then the adapter (SIGTERM: it logs its counters); returns its log.
@@ -187,7 +182,6 @@ impl EcatStack {
             "{}",
             self.adapter.log_text()
         );
-        let _ = &self.dir;
         self.adapter.log_text()
     }
 }
@@ -343,21 +337,43 @@ fn move_and_settle(axis: &str, target_m: f64) -> serde_json::Value {
     })
 }
 
+/// The wafer-exchange move (0.2 m) on an enabled axis at rest: J = Σ e² over the 0.15 s
+/// after the setpoint ends (`control::ismc::wafer_exchange`), and max |e| in that window.
+fn wafer_exchange_cost(axis: &str) -> (f64, f64) {
+    let rec = record_trace(axis);
+    // At rest first, so that the integrators have settled on the disturbance.
+    std::thread::sleep(Duration::from_millis(500));
+    command_ok(axis, &["move", "--to", "0.2"]);
+    std::thread::sleep(Duration::from_millis(1000));
+    let trace = rec.finish();
+    let end = trace
+        .iter()
+        .rposition(|t| t.flags & ipc_types::trace_flags::PROFILE_ACTIVE != 0)
+        .expect("the move in the trace");
+    let window: Vec<f64> = trace[end + 1..].iter().take(750).map(|t| t.e_m).collect();
+    assert_eq!(window.len(), 750, "the trace ends before the window does");
+    let j = window.iter().map(|e| e * e).sum();
+    (j, window.iter().fold(0.0, |m: f64, e| m.max(e.abs())))
+}
+
 #[test]
-fn ethercat_closed_loop_wafer_exchange_move_completes() {
+fn ethercat_closed_loop_wafer_exchange_move_completes_beside_the_emulator() {
     let _rt = realtime_turn();
     let axis = axis("ecat-move");
     let ns = Netns::new();
     let _drive = Drive::start(&ns, &scratch(&axis), &[]);
     let stack = EcatStack::start(&axis, &ns, "");
     command_ok(&axis, &["enable"]);
-    let there = move_and_settle(&axis, 0.2);
+    let (j, max_e) = wafer_exchange_cost(&axis);
+    let there = wait_status(&axis, Duration::from_secs(5), "the move settled", |s| {
+        s["state"] != "enabled" || (s["position_m"].as_f64().unwrap() - 0.2).abs() < 1e-6
+    });
     assert_eq!(there["state"], "enabled", "{there}");
     let back = move_and_settle(&axis, 0.0);
     assert_eq!(back["state"], "enabled", "{back}");
     assert!(back["error_m"].as_f64().unwrap().abs() < 1e-6, "{back}");
     eprintln!(
-        "ethercat move: {} cycles, command delay p50 {} p99 {} µs, missed {}",
+        "ethercat move: J {j:.3e} m², max |e| {max_e:.3e} m in the window; {} cycles, command delay p50 {} p99 {} µs, missed {}",
         back["cycles"],
         back["command_delay"]["p50_us"],
         back["command_delay"]["p99_us"],
@@ -371,6 +387,16 @@ fn ethercat_closed_loop_wafer_exchange_move_completes() {
         eprintln!("{l}");
     }
     assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
+    // The same move on the plant emulator, same clock mode (the loop following the plant).
+    let emu = axis("ecat-move-emu");
+    let stack = wafer_stack(&emu, RT, false);
+    let (j_emu, max_e_emu) = wafer_exchange_cost(&emu);
+    stack.stop(&emu);
+    eprintln!(
+        "emulator move: J {j_emu:.3e} m², max |e| {max_e_emu:.3e} m; EtherCAT/emulator J ratio {:.2}",
+        j / j_emu
+    );
+    assert!(j.is_finite() && j_emu.is_finite());
 }
 
 #[test]
