@@ -388,7 +388,7 @@ fn ethercat_closed_loop_wafer_exchange_move_completes_beside_the_emulator() {
     }
     assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
     // The same move on the plant emulator, same clock mode (the loop following the plant).
-    let emu = axis("ecat-move-emu");
+    let emu = servo_tests::axis("ecat-move-emu");
     let stack = wafer_stack(&emu, RT, false);
     let (j_emu, max_e_emu) = wafer_exchange_cost(&emu);
     stack.stop(&emu);
