@@ -151,7 +151,9 @@ fn loop_thread_makes_only_clock_and_ipc_syscalls(clock: &str, wake: &str, allowe
     let stack = Stack::start(
         &axis,
         &ismc_daemon_config(&axis, &format!("wake = \"{wake}\""), tolerant),
-        &wafer_plant_config(&axis, u64::from(tolerant), ""),
+        // Braked until enabled: unbraked, the −20 N force slides the stage for as long as
+        // the start-up takes, and enabling on a sliding stage can pass the command limit.
+        &braked(wafer_plant_config(&axis, u64::from(tolerant), "")),
         &["--clock", clock],
     );
     let (dir, daemon) = (&stack.dir, &stack.daemon);

@@ -160,24 +160,17 @@ pub fn run(
     };
     let (_, start) = axis.command(kind, to, profile, &mut || tap.pump())?;
     tap.keep_from(start);
-    let mut end = None;
-    tap.wait_for(
-        &axis.name,
-        "end of the reference and its settle window",
-        |s| {
-            if s.cycle > start && s.flags & trace_flags::PROFILE_ACTIVE == 0 {
-                let e = *end.get_or_insert(s.cycle);
-                return s.cycle >= e + settle_cycles;
-            }
-            false
-        },
-    )?;
+    let ended = |s: &TraceSample| s.cycle > start && s.flags & trace_flags::PROFILE_ACTIVE == 0;
+    tap.wait_for(&axis.name, "end of the reference", ended)?;
+    // The newest sample is past the end; the end is the first one past it (a pump can
+    // bring many samples at once: in lockstep the loop runs far faster than real time).
+    let end = tap.buf.iter().find(|s| ended(s)).map_or(start, |s| s.cycle);
+    tap.wait_for(&axis.name, "end of the settle window", |s| {
+        s.cycle + 1 >= end + settle_cycles
+    })?;
     if let Some(lost) = tap.lost.take() {
-        return Err(format!(
-            "{lost}: measure again (the recorder keeps every sample)"
-        ));
+        return Err(format!("{lost}: measure again (the recorder keeps every sample)"));
     }
-    let end = end.unwrap_or(start);
     let samples: Vec<TraceSample> = tap
         .buf
         .iter()
