@@ -600,9 +600,16 @@ impl Servo {
         let n = (r.skipped + 1) as f64;
         for j in 0..r.skipped {
             let y = self.last_y + (r.y - self.last_y) * (j + 1) as f64 / n;
-            let sp = self.setpoint(first + j);
+            let k = first + j;
+            let sp = self.setpoint(k);
             let out = self.law.step(&sp, y);
-            let record = self.trace(first + j, &sp, y, &out, self.last_u, trace_flags::MISSED);
+            // Flagged as the cycle would have been: a missed cycle mid-move is still in it.
+            let active = match self.profile_active(k) {
+                true => trace_flags::PROFILE_ACTIVE,
+                false => 0,
+            };
+            let flags = trace_flags::MISSED | active;
+            let record = self.trace(k, &sp, y, &out, self.last_u, flags);
             self.missed.push(record);
         }
     }
@@ -1173,8 +1180,17 @@ mod tests {
         let n = (scan.total_s() * 5000.0).round() as u64;
         let mut far = y0;
         let mut last = None;
-        for k in 3..n + 10 {
+        // Cycle 100 (mid-scan) is never seen: its record is still flagged as in the scan.
+        for k in (3..n + 10).filter(|&k| k != 100) {
             let t = step(&mut s, sample_at(k, y0), None).0.unwrap().trace;
+            if k == 101 {
+                let missed: Vec<TraceSample> = s.take_missed().collect();
+                assert_eq!(missed.len(), 1);
+                assert_eq!(
+                    missed[0].flags,
+                    trace_flags::MISSED | trace_flags::PROFILE_ACTIVE
+                );
+            }
             far = far.max(t.r_m);
             last = Some(t);
         }

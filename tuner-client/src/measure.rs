@@ -160,7 +160,10 @@ pub fn run(
     };
     let (_, start) = axis.command(kind, to, profile, &mut || tap.pump())?;
     tap.keep_from(start);
-    let ended = |s: &TraceSample| s.cycle > start && s.flags & trace_flags::PROFILE_ACTIVE == 0;
+    // A cycle the loop saw (not one it stepped through after a gap) outside the reference.
+    let ended = |s: &TraceSample| {
+        s.cycle > start && s.flags & (trace_flags::PROFILE_ACTIVE | trace_flags::MISSED) == 0
+    };
     tap.wait_for(&axis.name, "end of the reference", ended)?;
     // The newest sample is past the end; the end is the first one past it (a pump can
     // bring many samples at once: in lockstep the loop runs far faster than real time).
@@ -169,7 +172,9 @@ pub fn run(
         s.cycle + 1 >= end + settle_cycles
     })?;
     if let Some(lost) = tap.lost.take() {
-        return Err(format!("{lost}: measure again (the recorder keeps every sample)"));
+        return Err(format!(
+            "{lost}: measure again (the recorder keeps every sample)"
+        ));
     }
     let samples: Vec<TraceSample> = tap
         .buf
