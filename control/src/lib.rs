@@ -8,6 +8,7 @@ mod error;
 
 pub mod any_law;
 pub mod fractional;
+pub mod guard;
 pub mod ismc;
 pub mod law;
 pub mod lti;
