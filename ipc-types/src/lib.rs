@@ -18,7 +18,7 @@ pub use wire_enum::UnknownValue;
 pub use services::{AxisPorts, IpcError, Topic};
 
 /// Version of the wire protocol: bumped whenever a message or a service's meaning changes.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// Longest axis name, bytes.
 pub const MAX_AXIS_LEN: usize = 32;
@@ -168,6 +168,11 @@ pub mod trace_flags {
     /// read. The law was stepped on the position interpolated to it; no command went out
     /// (the plant held the last one).
     pub const MISSED: u32 = 16;
+    /// The gains in force are on trial: provisional, held under a tuner's lease.
+    pub const TRIAL: u32 = 32;
+    /// The first cycle back on the committed gains after a trial was withdrawn (its lease
+    /// lapsed, its tuner released it, or the guard tripped: the status says which).
+    pub const REVERTED: u32 = 64;
 }
 
 /// Every signal of one cycle of the loop, published by the daemon each cycle.
@@ -308,6 +313,12 @@ pub struct StatusSample {
     pub rate_hz: f64,
     /// Version of the gains in force.
     pub gains_version: u64,
+    /// Version of the committed gains (the ones a trial falls back to, and a restart loads).
+    pub committed_version: u64,
+    /// Trials withdrawn since start (lease lapsed, released, guard).
+    pub reverts: u64,
+    /// Cycle of the last withdrawal.
+    pub revert_cycle: u64,
     /// Cycles run since start.
     pub cycles: u64,
     /// Wake-ups after the deadline (realtime clock), each followed by a resynchronisation.
@@ -349,14 +360,34 @@ pub struct StatusSample {
     pub clock: u32,
     /// 1 while the gains in force are past the κ/ε stability bound (set with an override).
     pub gains_past_limit: u32,
-    /// Zero.
-    pub reserved: u32,
+    /// 1 while the gains in force are on trial under a lease.
+    pub gains_trial: u32,
     /// [`LawKind`] of the law that runs.
     pub law: u32,
     /// [`LawMode`] of ISMC (`None` for the other laws).
     pub law_mode: u32,
+    /// [`RevertCause`] of the last withdrawal of trial gains.
+    pub last_revert: u32,
+    /// Zero.
+    pub reserved: u32,
     /// Detail of the last fault, NUL-padded text.
     pub fault_detail: [u8; 96],
+}
+
+wire_enum! {
+    /// Why trial gains were withdrawn and the committed ones restored.
+    pub enum RevertCause {
+        /// None yet.
+        None = 0 => "none",
+        /// The tuner did not renew its lease in time (killed, stopped, or the host stalled).
+        LeaseLapsed = 1 => "lease lapsed",
+        /// The tuner ended its trial.
+        Released = 2 => "released",
+        /// The guard: the tracking error left the guard band.
+        GuardError = 3 => "guard: error band",
+        /// The guard: the switching force chattered.
+        GuardChatter = 4 => "guard: chatter",
+    }
 }
 
 wire_enum! {
@@ -508,8 +539,23 @@ wire_enum! {
     pub enum GainsOp {
         /// Report the gains in force.
         Get = 0 => "get",
-        /// Replace them at the next cycle boundary.
+        /// Commit κ, ε: in force at the next cycle boundary, persisted, in the history.
         Set = 1 => "set",
+        /// Put κ, ε on trial for `lease_ms`: provisional, withdrawn unless renewed.
+        Try = 2 => "try",
+        /// Extend the trial in force by `lease_ms` from now.
+        Renew = 3 => "renew",
+        /// End the trial in force: back to the committed gains.
+        Release = 4 => "release",
+        /// Offer κ, ε with the cost a tuning session measured, for a later `Commit`.
+        Offer = 5 => "offer",
+        /// Commit the gains last offered.
+        Commit = 6 => "commit",
+        /// Commit again the gains of history version `version` (0: the commit before the
+        /// last).
+        Rollback = 7 => "rollback",
+        /// Report history entry number `version` (0 = the oldest) and how many there are.
+        History = 8 => "history",
     }
 }
 
@@ -525,14 +571,20 @@ pub struct GainsRequest {
     pub protocol: u32,
     /// [`GainsOp`].
     pub op: u32,
-    /// κ, N (for a set).
+    /// κ, N (set, try, offer).
     pub kappa: f64,
-    /// ε, m/s (for a set).
+    /// ε, m/s (set, try, offer).
     pub eps: f64,
     /// [`gains_flags`].
     pub flags: u32,
-    /// Zero.
-    pub reserved: u32,
+    /// The lease of a try or a renewal, ms.
+    pub lease_ms: u32,
+    /// J the gains were measured at, m² (offer; NaN: none).
+    pub cost: f64,
+    /// Rollback: the version to go back to; history: the entry's index.
+    pub version: u64,
+    /// Who asks (for the history), NUL-padded.
+    pub tool: [u8; 32],
 }
 
 /// Flags of a [`GainsRequest`].
@@ -543,7 +595,7 @@ pub mod gains_flags {
 }
 
 impl GainsRequest {
-    /// A request to read the gains.
+    /// A request to read the gains, from `tool`.
     pub fn get() -> Self {
         Self {
             cycle: 0,
@@ -553,19 +605,79 @@ impl GainsRequest {
             kappa: 0.0,
             eps: 0.0,
             flags: 0,
-            reserved: 0,
+            lease_ms: 0,
+            cost: f64::NAN,
+            version: 0,
+            tool: [0; 32],
         }
     }
 
-    /// A request to set κ and ε.
-    pub fn set(kappa: f64, eps: f64) -> Self {
+    /// A request of `op` with κ and ε.
+    pub fn with_gains(op: GainsOp, kappa: f64, eps: f64) -> Self {
         Self {
-            op: GainsOp::Set as u32,
+            op: op as u32,
             kappa,
             eps,
             ..Self::get()
         }
     }
+
+    /// A request of `op` without gains.
+    pub fn of(op: GainsOp) -> Self {
+        Self {
+            op: op as u32,
+            ..Self::get()
+        }
+    }
+
+    /// To commit κ and ε.
+    pub fn set(kappa: f64, eps: f64) -> Self {
+        Self::with_gains(GainsOp::Set, kappa, eps)
+    }
+
+    /// To put κ and ε on trial for `lease_ms`.
+    pub fn trial(kappa: f64, eps: f64, lease_ms: u32) -> Self {
+        Self {
+            lease_ms,
+            ..Self::with_gains(GainsOp::Try, kappa, eps)
+        }
+    }
+
+    /// To extend the trial by `lease_ms` from now.
+    pub fn renew(lease_ms: u32) -> Self {
+        Self {
+            lease_ms,
+            ..Self::of(GainsOp::Renew)
+        }
+    }
+
+    /// Names the tool that asks (for the history).
+    pub fn by(mut self, tool: &str) -> Self {
+        put_str(&mut self.tool, tool);
+        self
+    }
+}
+
+/// One commit of the gains history.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct GainsRecord {
+    /// The version the gains ran under.
+    pub version: u64,
+    /// κ, N.
+    pub kappa: f64,
+    /// ε, m/s.
+    pub eps: f64,
+    /// J a tuning session measured them at, m² (NaN: none).
+    pub cost: f64,
+    /// When they were committed, ns since the Unix epoch.
+    pub unix_time_ns: u64,
+    /// 1 if committed past the κ/ε stability bound (with the override).
+    pub past_limit: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// Who committed them, NUL-padded.
+    pub tool: [u8; 32],
 }
 
 /// The daemon's answer to a [`GainsRequest`]: the gains in force after it.
@@ -589,6 +701,14 @@ pub struct GainsReply {
     pub kappa: f64,
     /// ε in force, m/s.
     pub eps: f64,
+    /// Version of the committed gains.
+    pub committed_version: u64,
+    /// 1 while the gains in force are on trial.
+    pub trial: u32,
+    /// History: the number of entries.
+    pub entries: u32,
+    /// History: the entry asked for.
+    pub entry: GainsRecord,
     /// What happened (the reason of a refusal), NUL-padded text.
     pub message: [u8; 120],
 }

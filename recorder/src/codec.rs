@@ -16,8 +16,8 @@
 use std::io::Write;
 
 use ipc_types::{
-    ActuatorCommand, DurationStats, EncoderSample, GainsReply, SetpointSample, StatusSample,
-    TraceSample,
+    ActuatorCommand, DurationStats, EncoderSample, GainsRecord, GainsReply, SetpointSample,
+    StatusSample, TraceSample,
 };
 use serde_json::{Map, Value, json};
 
@@ -186,7 +186,21 @@ json_struct!(GainsReply {
     effective_cycle,
     kappa,
     eps,
+    committed_version,
+    trial,
+    entries,
+    entry,
     message,
+});
+json_struct!(GainsRecord {
+    version,
+    kappa,
+    eps,
+    cost,
+    unix_time_ns,
+    past_limit,
+    reserved,
+    tool,
 });
 json_struct!(DurationStats {
     count,
@@ -207,6 +221,9 @@ json_struct!(StatusSample {
     fault_cycle,
     rate_hz,
     gains_version,
+    committed_version,
+    reverts,
+    revert_cycle,
     cycles,
     overruns,
     missed_samples,
@@ -226,9 +243,11 @@ json_struct!(StatusSample {
     realtime_ok,
     clock,
     gains_past_limit,
-    reserved,
+    gains_trial,
     law,
     law_mode,
+    last_revert,
+    reserved,
     fault_detail,
 });
 
@@ -582,6 +601,9 @@ mod tests {
             fault_cycle: 99,
             rate_hz: 5000.0,
             gains_version: 0,
+            committed_version: 0,
+            reverts: 2,
+            revert_cycle: 50,
             cycles: 100,
             overruns: 0,
             missed_samples: 0,
@@ -605,9 +627,11 @@ mod tests {
             realtime_ok: 1,
             clock: 0,
             gains_past_limit: 1,
-            reserved: 0,
+            gains_trial: 0,
             law: ipc_types::LawKind::Ismc as u32,
             law_mode: ipc_types::LawMode::Smc as u32,
+            last_revert: ipc_types::RevertCause::GuardChatter as u32,
+            reserved: 0,
             fault_detail: [0; 96],
         };
         ipc_types::put_str(

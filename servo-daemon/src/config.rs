@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use control::any_law::{AnyLaw, LawSpec};
+use control::guard::GuardLimits;
 use control::ismc::IsmcGains;
 use control::models::StageModelFile;
 use control::profile::MoveLimits;
@@ -40,6 +41,9 @@ pub struct FileConfig {
     /// The range live gain updates must stay in.
     #[serde(default)]
     pub gain_envelope: GainEnvelope,
+    /// Trial gains: their lease and their guard.
+    #[serde(default)]
+    pub tuning: TuningSection,
     /// What the loop outputs when not Enabled.
     #[serde(default)]
     pub safe: SafeSection,
@@ -208,6 +212,43 @@ pub struct GainEnvelope {
 /// what is far past it (the 216× of κ = 500, ε = 1e-4).
 fn default_limit_margin() -> f64 {
     8.0
+}
+
+/// Trial gains (a tuning session's): the longest lease and the guard that withdraws them
+/// before the daemon's own limits would fault the axis.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TuningSection {
+    /// Longest lease a tuner may hold trial gains under, ms.
+    #[serde(default = "default_lease_max")]
+    pub lease_max_ms: u32,
+    /// The guard band of |e|, m (default: a tenth of `limits.error_m`); below the error limit.
+    pub guard_error_m: Option<f64>,
+    /// The chatter limit: RMS of the switching force's first difference over the window, N
+    /// (default: 3 % of `limits.command_n`; see `control::guard`).
+    pub guard_chatter_n: Option<f64>,
+    /// The chatter measure's window, cycles.
+    #[serde(default = "default_guard_window")]
+    pub guard_window_cycles: u32,
+}
+
+impl Default for TuningSection {
+    fn default() -> Self {
+        Self {
+            lease_max_ms: default_lease_max(),
+            guard_error_m: None,
+            guard_chatter_n: None,
+            guard_window_cycles: default_guard_window(),
+        }
+    }
+}
+
+fn default_lease_max() -> u32 {
+    10_000
+}
+
+fn default_guard_window() -> u32 {
+    10
 }
 
 /// Whether a set of gains may go past the κ/ε stability bound.
@@ -440,6 +481,8 @@ pub struct Config {
     pub profiles: BTreeMap<String, MoveLimits>,
     /// The named scans, planned.
     pub scans: BTreeMap<String, ScanProfile>,
+    /// The guard of trial gains.
+    pub guard: GuardLimits,
 }
 
 /// A config that cannot be used: one line.
@@ -668,6 +711,7 @@ pub fn parse(text: &str, shown: &str, dir: &Path) -> Result<Config, ConfigError>
         }
         scans.insert(name.clone(), scan);
     }
+    let guard = guard_limits(&file.tuning, &file.limits).map_err(|(key, why)| bad(key, why))?;
     Ok(Config {
         file,
         law,
@@ -677,6 +721,42 @@ pub fn parse(text: &str, shown: &str, dir: &Path) -> Result<Config, ConfigError>
         model,
         profiles,
         scans,
+        guard,
+    })
+}
+
+/// The guard of `[tuning]`, checked against the limits it must stay inside.
+fn guard_limits(
+    t: &TuningSection,
+    limits: &LimitsSection,
+) -> Result<GuardLimits, (&'static str, String)> {
+    if t.lease_max_ms == 0 {
+        return Err(("tuning.lease_max_ms", "must be > 0".into()));
+    }
+    if t.guard_window_cycles == 0 {
+        return Err(("tuning.guard_window_cycles", "must be > 0".into()));
+    }
+    let error_m = t.guard_error_m.unwrap_or(limits.error_m / 10.0);
+    if !(positive(error_m) && error_m < limits.error_m) {
+        return Err((
+            "tuning.guard_error_m",
+            format!(
+                "must be > 0 and below limits.error_m ({} m), so that the guard acts first; got {error_m}",
+                limits.error_m
+            ),
+        ));
+    }
+    let chatter_n = t.guard_chatter_n.unwrap_or(0.03 * limits.command_n);
+    if !positive(chatter_n) {
+        return Err((
+            "tuning.guard_chatter_n",
+            format!("must be finite and > 0, got {chatter_n}"),
+        ));
+    }
+    Ok(GuardLimits {
+        error_m,
+        chatter_n,
+        window: t.guard_window_cycles,
     })
 }
 /// The status's name of a law of the config.

@@ -14,14 +14,15 @@ use iceoryx2::port::server::Server;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::{
-    ControlReply, ControlRequest, FaultCause, GainsOp, GainsReply, GainsRequest, LawKind, LawMode,
-    PROTOCOL_VERSION, RequestKind, ServoState, StatusSample, gains_flags, put_str,
+    ControlReply, ControlRequest, FaultCause, GainsReply, GainsRequest, LawKind, LawMode,
+    PROTOCOL_VERSION, RequestKind, ServoState, StatusSample, put_str,
 };
 use tracing::{info, warn};
 
-use crate::config::{GainEnvelope, StabilityBound};
+use crate::config::GainEnvelope;
+use crate::gains_service::{GainsService, last_withdrawal};
 use crate::notify::Supervisor;
-use crate::shared::{Ack, GainsInForce, LoopReply, LoopRequest, Shared, load_f64};
+use crate::shared::{Ack, LoopReply, LoopRequest, Shared, load_f64};
 
 /// What the status says about the daemon that never changes.
 pub struct Identity {
@@ -41,7 +42,7 @@ pub struct Identity {
     pub profiles: BTreeMap<String, MoveLimits>,
     /// The named scans.
     pub scans: BTreeMap<String, ScanProfile>,
-    /// Where live gains must stay.
+    /// Where live gains must stay (for the status's word on the stability bound).
     pub envelope: GainEnvelope,
 }
 
@@ -59,18 +60,20 @@ pub fn run(
     status: &Publisher<ipc::Service, StatusSample, ()>,
     shared: &Shared,
     id: &Identity,
+    gains: &mut GainsService,
     loop_allocations: impl Fn() -> u64,
 ) {
     let mut seq = 0u64;
     let mut last_status = Instant::now() - Duration::from_secs(1);
     let mut last_state = ServoState::Disabled;
+    let mut reverts = 0;
     let mut systemd = Supervisor::from_env();
     while !shared.stop.load(Ordering::Relaxed) {
         serve(&servers.control, "control", |req| {
             handle(req, shared, id, &mut seq)
         });
         serve(&servers.gains, "gains", |req| {
-            handle_gains(req, shared, &id.envelope, &mut seq)
+            gains.handle(req, shared, &mut seq)
         });
         systemd.tick(shared.tele.cycles.load(Ordering::Relaxed));
         let state = loop_state(shared);
@@ -81,6 +84,15 @@ pub fn run(
                 info!("state {last_state} -> {state}");
             }
             last_state = state;
+        }
+        let n = shared.tele.reverts.load(Ordering::Relaxed);
+        if n != reverts {
+            reverts = n;
+            warn!(
+                "trial gains withdrawn: {}; committed v{} in force",
+                last_withdrawal(shared),
+                shared.tele.committed_version.load(Ordering::Relaxed)
+            );
         }
         if last_status.elapsed() >= Duration::from_millis(100) {
             last_status = Instant::now();
@@ -128,7 +140,11 @@ fn loop_state(shared: &Shared) -> ServoState {
 
 /// Hands a validated request to the loop and waits for its reply: what the loop did, the
 /// cycle it took effect at and the gains in force after it.
-fn submit(shared: &Shared, seq: &mut u64, req: LoopRequest) -> Result<LoopReply, &'static str> {
+pub(crate) fn submit(
+    shared: &Shared,
+    seq: &mut u64,
+    req: LoopRequest,
+) -> Result<LoopReply, &'static str> {
     *seq += 1;
     if shared.mailbox.push((*seq, req)).is_err() {
         return Err("the loop's mailbox is full; try again");
@@ -145,85 +161,6 @@ fn submit(shared: &Shared, seq: &mut u64, req: LoopRequest) -> Result<LoopReply,
             return Err("the loop did not take the request within 2 s");
         }
         std::thread::sleep(Duration::from_micros(100));
-    }
-}
-
-fn handle_gains(
-    req: &GainsRequest,
-    shared: &Shared,
-    envelope: &GainEnvelope,
-    seq: &mut u64,
-) -> GainsReply {
-    let answer = |accepted: bool, g: Option<GainsInForce>, msg: &str| {
-        let (kappa, eps) = g
-            .and_then(|g| g.gains)
-            .map_or((f64::NAN, f64::NAN), |g| (g.kappa(), g.eps()));
-        let mut r = GainsReply {
-            cycle: shared.tele.cycle.load(Ordering::Relaxed),
-            timestamp_ns: servo_rt::now_ns(),
-            protocol: PROTOCOL_VERSION,
-            accepted: accepted as u32,
-            version: g.map_or(0, |g| g.version),
-            effective_cycle: g.map_or(0, |g| g.effective_cycle),
-            kappa,
-            eps,
-            message: [0; 120],
-        };
-        put_str(&mut r.message, msg);
-        r
-    };
-    let op = match GainsOp::try_from(req.op) {
-        Ok(op) => op,
-        Err(e) => return answer(false, None, &e.to_string()),
-    };
-    let loop_req = match op {
-        GainsOp::Get => LoopRequest::GetGains,
-        GainsOp::Set => match envelope.check(req.kappa, req.eps, bound(req.flags)) {
-            Ok(g) => LoopRequest::SetGains(g),
-            Err(why) => {
-                warn!("gains refused: {why}");
-                let in_force = submit(shared, seq, LoopRequest::GetGains)
-                    .ok()
-                    .map(|r| r.gains);
-                return answer(false, in_force, &why.reply());
-            }
-        },
-    };
-    let r = match submit(shared, seq, loop_req) {
-        Ok(r) => r,
-        Err(why) => return answer(false, None, why),
-    };
-    let Some(g) = r.gains.gains else {
-        return answer(false, Some(r.gains), "this law has no kappa/eps gains");
-    };
-    match (op, r.ack) {
-        (GainsOp::Get, _) => answer(true, Some(r.gains), "ok"),
-        (GainsOp::Set, Ack::Done) => {
-            let msg = format!(
-                "kappa {} eps {} in force from cycle {}",
-                g.kappa(),
-                g.eps(),
-                r.cycle
-            );
-            let past = envelope.past_bound(&g);
-            shared.gains_past_limit.store(past, Ordering::Relaxed);
-            let msg = if past {
-                format!("{msg}, PAST the κ/ε stability bound (overridden)")
-            } else {
-                msg
-            };
-            info!("gains v{}: {msg}", r.gains.version);
-            answer(true, Some(r.gains), &msg)
-        }
-        (GainsOp::Set, _) => answer(false, Some(r.gains), "this law has no kappa/eps gains"),
-    }
-}
-
-fn bound(flags: u32) -> StabilityBound {
-    if flags & gains_flags::PAST_STABILITY_LIMIT != 0 {
-        StabilityBound::Override
-    } else {
-        StabilityBound::Enforce
     }
 }
 
@@ -376,9 +313,14 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
         ),
         (Ack::Busy, _) => (false, "refused: a move is in progress".into()),
         (Ack::NotFaulted, _) => (false, "refused: not faulted".into()),
-        (Ack::NoGains, _) | (Ack::Done, LoopRequest::SetGains(_) | LoopRequest::GetGains) => {
-            (false, "gains go through the gains service".into())
-        }
+        (Ack::NoGains | Ack::NoTrial, _)
+        | (
+            Ack::Done,
+            LoopRequest::Gains { .. }
+            | LoopRequest::Renew(_)
+            | LoopRequest::Release
+            | LoopRequest::GetGains,
+        ) => (false, "gains go through the gains service".into()),
     };
     if ok {
         info!("{msg}");
@@ -404,6 +346,9 @@ fn status_sample(shared: &Shared, id: &Identity, allocs: u64) -> StatusSample {
         fault_cycle: t.fault_cycle.load(Ordering::Relaxed),
         rate_hz: id.rate_hz,
         gains_version: t.gains_version.load(Ordering::Relaxed),
+        committed_version: t.committed_version.load(Ordering::Relaxed),
+        reverts: t.reverts.load(Ordering::Relaxed),
+        revert_cycle: t.revert_cycle.load(Ordering::Relaxed),
         cycles: t.cycles.load(Ordering::Relaxed),
         overruns: t.overruns.load(Ordering::Relaxed),
         missed_samples: t.missed.load(Ordering::Relaxed),
@@ -422,12 +367,20 @@ fn status_sample(shared: &Shared, id: &Identity, allocs: u64) -> StatusSample {
         command_n: load_f64(&t.command_n),
         realtime_ok: id.realtime_ok as u32,
         clock: id.clock as u32,
-        gains_past_limit: shared.gains_past_limit.load(Ordering::Relaxed) as u32,
-        reserved: 0,
+        gains_past_limit: gains_past_limit(shared, &id.envelope) as u32,
+        gains_trial: t.gains_trial.load(Ordering::Relaxed) as u32,
         law: id.law as u32,
         law_mode: id.law_mode as u32,
+        last_revert: t.last_revert.load(Ordering::Relaxed),
+        reserved: 0,
         fault_detail: [0; 96],
     };
     put_str(&mut s.fault_detail, &fault_text(shared));
     s
+}
+
+/// Whether the gains in force are past the κ/ε stability bound (taken with an override).
+fn gains_past_limit(shared: &Shared, envelope: &GainEnvelope) -> bool {
+    let (kappa, eps) = (load_f64(&shared.tele.kappa), load_f64(&shared.tele.eps));
+    control::ismc::IsmcGains::new(kappa, eps).is_ok_and(|g| envelope.past_bound(&g))
 }

@@ -4,6 +4,8 @@
 
 pub mod config;
 pub mod control_plane;
+pub mod gains_service;
+pub mod gains_store;
 pub mod notify;
 pub mod ports;
 pub mod servo_loop;

@@ -11,6 +11,8 @@ use clap::{Parser, ValueEnum};
 use ipc_types::ClockKind;
 use servo_daemon::config::{self, ClockSetting, Config, WakeSetting};
 use servo_daemon::control_plane::{self, Identity};
+use servo_daemon::gains_service::GainsService;
+use servo_daemon::gains_store::{GainsStore, Opened};
 use servo_daemon::servo_loop::{self, Clock, PlantWake, Servo, ServoParams};
 use servo_daemon::shared::Shared;
 use servo_daemon::{ports, trace};
@@ -35,6 +37,10 @@ struct Cli {
     /// Exit non-zero if SCHED_FIFO, pinning or memory locking is refused.
     #[arg(long)]
     require_rt: bool,
+    /// Where the committed gains and their history are kept (AXIS.gains.json). Default:
+    /// $STATE_DIRECTORY (systemd's StateDirectory=); without either they are not persisted.
+    #[arg(long, env = "STATE_DIRECTORY")]
+    state_dir: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -67,7 +73,25 @@ fn run(cli: &Cli) -> Result<(), String> {
     }
     let shared = Arc::new(Shared::new(stop));
     let clock_kind = clock_kind(cli, &cfg);
-    let (handle, loop_report) = spawn_loop(&cfg, clock(clock_kind, &cfg), Arc::clone(&shared))?;
+    let configured = cfg.law.ismc_gains();
+    let (store, opened) = match configured {
+        Some(_) => GainsStore::open(cli.state_dir.as_deref(), &axis, &cfg.file.gain_envelope),
+        None => GainsStore::open(None, &axis, &cfg.file.gain_envelope),
+    };
+    let start = store.committed();
+    match (&opened, start) {
+        (Opened::Committed(_), Some((g, v))) => info!(
+            "{}: v{v}, kappa {} eps {} (over the config's)",
+            opened.line(),
+            g.kappa(),
+            g.eps()
+        ),
+        (Opened::Rejected { .. }, _) => warn!("{}", opened.line()),
+        _ if configured.is_some() => info!("{}", opened.line()),
+        _ => {}
+    }
+    let (handle, loop_report) =
+        spawn_loop(&cfg, clock(clock_kind, &cfg), Arc::clone(&shared), start)?;
     report.merge(loop_report);
     if !report.ok() {
         let why = report.reasons();
@@ -99,11 +123,18 @@ fn run(cli: &Cli) -> Result<(), String> {
         scans: cfg.scans.clone(),
         envelope: cfg.file.gain_envelope,
     };
+    let mut gains = GainsService::new(
+        cfg.file.gain_envelope,
+        cfg.file.tuning.lease_max_ms,
+        store,
+        configured,
+    );
     control_plane::run(
         &plane.servers,
         &plane.status,
         &shared,
         &id,
+        &mut gains,
         servo_rt::alloc::counted,
     );
     let _ = handle.join();
@@ -154,12 +185,14 @@ fn clock(kind: ClockKind, cfg: &Config) -> Clock {
     }
 }
 
-/// Starts the loop thread: real-time set-up, its ports, then the loop. Returns once the
-/// thread is set up, with what its set-up was refused.
+/// Starts the loop thread: real-time set-up, its ports, then the loop on the committed
+/// gains `start` (the config's if none). Returns once the thread is set up, with what its
+/// set-up was refused.
 fn spawn_loop(
     cfg: &Config,
     clock: Clock,
     shared: Arc<Shared>,
+    start: Option<(control::ismc::IsmcGains, u64)>,
 ) -> Result<(std::thread::JoinHandle<()>, RtReport), String> {
     let params = ServoParams::from_config(cfg);
     let rt = RtRequest {
@@ -198,6 +231,10 @@ fn spawn_loop(
                 .store(servo_rt::thread::gettid(), Ordering::Relaxed);
             let _ = tx.send(Ok(report));
             let mut servo = Servo::new(params, law);
+            if let Some((gains, version)) = start {
+                // The store checked them against the envelope; the law is ISMC.
+                let _ = servo.start_on(gains, version);
+            }
             servo_loop::run(&ports, clock, &mut servo, &shared);
             servo_rt::alloc::count_this_thread(false);
         })

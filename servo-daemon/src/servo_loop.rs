@@ -14,14 +14,16 @@ use std::time::Duration;
 
 use control::Law;
 use control::any_law::AnyLaw;
+use control::guard::{Guard, GuardLimits, GuardTrip};
+use control::ismc::IsmcGains;
 use control::law::{LawOutput, Setpoint};
 use control::profile::{JerkLimitedMove, Profile, Scheduled};
 use control::scan::ScanProfile;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use ipc_types::{
-    ActuatorCommand, EncoderSample, FaultCause, ServoState, SetpointSample, TraceSample,
-    command_flags, encoder_flags, services::newest, trace_flags,
+    ActuatorCommand, EncoderSample, FaultCause, RevertCause, ServoState, SetpointSample,
+    TraceSample, command_flags, encoder_flags, services::newest, trace_flags,
 };
 
 use crate::ports::LoopPorts;
@@ -119,6 +121,8 @@ pub struct ServoParams {
     pub stream: bool,
     /// Oldest acceptable stream setpoint, ns.
     pub stream_max_age_ns: u64,
+    /// The guard of trial gains.
+    pub guard: GuardLimits,
 }
 
 impl ServoParams {
@@ -135,6 +139,7 @@ impl ServoParams {
             command_limit_n: f.limits.command_n,
             stream: f.setpoint.source == crate::config::SetpointSource::Stream,
             stream_max_age_ns: f.setpoint.stream_max_age_us * 1000,
+            guard: cfg.guard,
         }
     }
 }
@@ -161,9 +166,40 @@ pub struct Servo {
     fault_code: u16,
     gains_version: u64,
     gains_cycle: u64,
+    /// Version of the committed gains.
+    committed_version: u64,
+    /// The gains in force are on trial.
+    trial: Option<Trial>,
+    guard: Guard,
+    /// The guard tripped on this cycle's output: the trial ends at the next boundary.
+    guard_tripped: Option<GuardTrip>,
+    /// The last withdrawal of a trial.
+    withdrawal: Option<Withdrawal>,
+    /// Trials withdrawn.
+    withdrawals: u64,
     /// The trace records of the cycles the last catch-up stepped through, oldest first
     /// (sized for the longest gap, so the loop does not allocate).
     missed: Vec<TraceSample>,
+}
+
+/// Trial gains: what they fall back to, and until when they hold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Trial {
+    /// The lease's end, CLOCK_MONOTONIC ns.
+    until_ns: u64,
+    /// The committed gains.
+    committed: IsmcGains,
+}
+
+/// Why and when a trial was withdrawn.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Withdrawal {
+    /// Why.
+    pub cause: RevertCause,
+    /// The first cycle back on the committed gains.
+    pub cycle: u64,
+    /// The guard's measure that tripped it (|e| in m, chatter in N; NaN otherwise).
+    pub value: f64,
 }
 
 /// One cycle's result.
@@ -251,6 +287,12 @@ impl Servo {
             fault_code: 0,
             gains_version: 0,
             gains_cycle: 0,
+            committed_version: 0,
+            trial: None,
+            guard: Guard::new(p.guard),
+            guard_tripped: None,
+            withdrawal: None,
+            withdrawals: 0,
             missed: Vec::with_capacity(p.max_bad_cycles as usize + 1),
         }
     }
@@ -287,6 +329,92 @@ impl Servo {
             gains: self.law.ismc_gains(),
             version: self.gains_version,
             effective_cycle: self.gains_cycle,
+            committed_version: self.committed_version,
+            trial_until_ns: self.trial.map(|t| t.until_ns),
+        }
+    }
+
+    /// Starts on committed `gains` of `version` (a restart's, from the state file) before
+    /// the first cycle.
+    pub fn start_on(
+        &mut self,
+        gains: IsmcGains,
+        version: u64,
+    ) -> Result<(), control::ismc::GainsError> {
+        self.law.set_ismc_gains(gains)?;
+        self.gains_version = version;
+        self.committed_version = version;
+        Ok(())
+    }
+
+    /// The last withdrawal of trial gains, and how many there were.
+    pub fn withdrawals(&self) -> (Option<Withdrawal>, u64) {
+        (self.withdrawal, self.withdrawals)
+    }
+
+    fn apply_gains(
+        &mut self,
+        gains: IsmcGains,
+        version: u64,
+        until: Option<u64>,
+        cycle: u64,
+    ) -> Ack {
+        let before = self.law.ismc_gains();
+        if self.law.set_ismc_gains(gains).is_err() {
+            return Ack::NoGains;
+        }
+        match (until, before) {
+            (Some(until_ns), Some(before)) => {
+                // A trial after a trial falls back to the same committed gains.
+                let committed = self.trial.map_or(before, |t| t.committed);
+                self.trial = Some(Trial {
+                    until_ns,
+                    committed,
+                });
+                self.guard.reset();
+            }
+            _ => {
+                self.trial = None;
+                self.committed_version = version;
+            }
+        }
+        self.guard_tripped = None;
+        self.gains_version = version;
+        self.gains_cycle = cycle;
+        Ack::Done
+    }
+
+    /// Ends the trial at this cycle boundary: the committed gains from `cycle` on.
+    fn withdraw(&mut self, cause: RevertCause, value: f64, cycle: u64) {
+        let Some(t) = self.trial.take() else {
+            return;
+        };
+        // The law took the trial's gains, so it takes the committed ones.
+        let _ = self.law.set_ismc_gains(t.committed);
+        self.gains_version = self.committed_version;
+        self.gains_cycle = cycle;
+        self.guard_tripped = None;
+        self.withdrawal = Some(Withdrawal {
+            cause,
+            cycle,
+            value,
+        });
+        self.withdrawals += 1;
+    }
+
+    /// At the cycle boundary: a guard trip of the last cycle, or a lease that has run out,
+    /// ends the trial.
+    fn end_trial_if_due(&mut self, now_ns: u64, cycle: u64) {
+        let Some(t) = self.trial else {
+            return;
+        };
+        match self.guard_tripped {
+            Some(GuardTrip::Error(e)) => self.withdraw(RevertCause::GuardError, e, cycle),
+            Some(GuardTrip::Chatter(c)) => self.withdraw(RevertCause::GuardChatter, c, cycle),
+            None if now_ns >= t.until_ns => {
+                self.withdraw(RevertCause::LeaseLapsed, f64::NAN, cycle)
+            }
+            None => {}
         }
     }
 
@@ -374,13 +502,24 @@ impl Servo {
                 Ack::Done
             }
             // At this cycle boundary: this cycle's step already uses them.
-            LoopRequest::SetGains(g) => match self.law.set_ismc_gains(g) {
-                Ok(()) => {
-                    self.gains_version += 1;
-                    self.gains_cycle = cycle;
+            LoopRequest::Gains {
+                gains,
+                version,
+                trial_until_ns,
+            } => self.apply_gains(gains, version, trial_until_ns, cycle),
+            LoopRequest::Renew(until_ns) => match self.trial.as_mut() {
+                Some(t) => {
+                    t.until_ns = until_ns;
                     Ack::Done
                 }
-                Err(_) => Ack::NoGains,
+                None => Ack::NoTrial,
+            },
+            LoopRequest::Release => match self.trial {
+                Some(_) => {
+                    self.withdraw(RevertCause::Released, f64::NAN, cycle);
+                    Ack::Done
+                }
+                None => Ack::NoTrial,
             },
             LoopRequest::GetGains => Ack::Done,
         }
@@ -402,6 +541,7 @@ impl Servo {
             return (None, ack);
         };
         let ack = request.map(|req| (self.handle(req, r.cycle, r.good, r.y), r.cycle));
+        self.end_trial_if_due(now_ns, r.cycle);
         let (sp, mut flags) = self.reference(r.cycle, now_ns, stream, verdict);
         let (out, u, cmd_flags, law_flags) = self.update(&r, &sp, verdict);
         flags |= law_flags;
@@ -548,6 +688,9 @@ impl Servo {
                 match self.limit_passed(&out, r.y) {
                     Some(c) => self.trip(c, r.cycle),
                     None => {
+                        if self.trial.is_some() {
+                            self.guard_tripped = self.guard.observe(out.error_m, out.u_sw_n);
+                        }
                         self.last_u = out.u_n;
                         return (out, out.u_n, command_flags::ENABLED, 0);
                     }
@@ -672,9 +815,23 @@ impl Servo {
             gains_version: self.gains_version,
             profile_start_cycle: self.profile.map_or(u64::MAX, |p| p.start_k),
             state: self.state as u32,
-            flags,
+            flags: flags | self.gains_flags(cycle),
             wake_ns: 0,
             command_delay_ns: 0,
+        }
+    }
+
+    /// The trace flags of the gains a record of `cycle` was computed with.
+    fn gains_flags(&self, cycle: u64) -> u32 {
+        let trial = match self.trial {
+            Some(_) => trace_flags::TRIAL,
+            None => 0,
+        };
+        match self.withdrawal {
+            Some(w) if w.cycle == cycle && self.gains_cycle == cycle => {
+                trial | trace_flags::REVERTED
+            }
+            _ => trial,
         }
     }
 
@@ -974,8 +1131,22 @@ fn record(tele: &Telemetry, servo: &Servo, wake: &Wake, v: &SampleVerdict, cycle
     tele.compute.record(done.saturating_sub(wake.woke_ns));
     tele.cycles.store(cycles, Ordering::Relaxed);
     tele.state.store(servo.state() as u32, Ordering::Relaxed);
-    tele.gains_version
-        .store(servo.gains_in_force().version, Ordering::Relaxed);
+    let g = servo.gains_in_force();
+    tele.gains_version.store(g.version, Ordering::Relaxed);
+    tele.committed_version
+        .store(g.committed_version, Ordering::Relaxed);
+    tele.gains_trial
+        .store(g.trial_until_ns.is_some(), Ordering::Relaxed);
+    if let Some(k) = g.gains {
+        store_f64(&tele.kappa, k.kappa());
+        store_f64(&tele.eps, k.eps());
+    }
+    if let (Some(w), n) = servo.withdrawals() {
+        tele.last_revert.store(w.cause as u32, Ordering::Relaxed);
+        tele.revert_cycle.store(w.cycle, Ordering::Relaxed);
+        store_f64(&tele.revert_value, w.value);
+        tele.reverts.store(n, Ordering::Relaxed);
+    }
     let (cause, at) = servo.fault();
     tele.last_fault.store(cause as u32, Ordering::Relaxed);
     tele.fault_cycle.store(at, Ordering::Relaxed);
@@ -1098,19 +1269,147 @@ mod tests {
         assert_eq!(s.state(), ServoState::Disabled);
     }
 
+    fn gains(kappa: f64, eps: f64) -> IsmcGains {
+        IsmcGains::new(kappa, eps).unwrap()
+    }
+
+    fn commit(g: IsmcGains, version: u64) -> Option<LoopRequest> {
+        Some(LoopRequest::Gains {
+            gains: g,
+            version,
+            trial_until_ns: None,
+        })
+    }
+
+    fn trial(g: IsmcGains, version: u64, until: u64) -> Option<LoopRequest> {
+        Some(LoopRequest::Gains {
+            gains: g,
+            version,
+            trial_until_ns: Some(until),
+        })
+    }
+
     #[test]
     fn gains_change_at_the_cycle_boundary_and_are_reported_by_the_law() {
         let mut s = servo();
         step(&mut s, sample(0, 1), None);
-        let g = control::ismc::IsmcGains::new(100.0, 0.005).unwrap();
+        let g = gains(100.0, 0.005);
+        assert_eq!(step(&mut s, sample(1, 2), commit(g, 1)).1, Some(Ack::Done));
+        let f = s.gains_in_force();
+        assert_eq!((f.gains, f.version, f.effective_cycle), (Some(g), 1, 1));
+        assert_eq!((f.committed_version, f.trial_until_ns), (1, None));
+        let (out, _) = step(&mut s, sample(2, 3), None);
+        assert_eq!(out.unwrap().trace.gains_version, 1);
+    }
+
+    #[test]
+    fn a_trial_holds_until_its_lease_and_the_first_cycle_at_its_end_is_back_on_the_committed_gains()
+    {
+        let mut s = servo();
+        let committed = s.gains_in_force().gains.unwrap();
+        step(&mut s, sample(0, 10), Some(LoopRequest::Enable));
+        let g = gains(100.0, 0.005);
+        let (out, ack) = step(&mut s, sample(1, 20), trial(g, 7, 50));
+        assert_eq!(ack, Some(Ack::Done));
+        let t = out.unwrap().trace;
         assert_eq!(
-            step(&mut s, sample(1, 2), Some(LoopRequest::SetGains(g))).1,
+            (t.gains_version, t.flags & trace_flags::TRIAL),
+            (7, trace_flags::TRIAL)
+        );
+        // Renewed at cycle 2 to 60: cycle 3 at 50 keeps it, cycle 4 at 59 too.
+        assert_eq!(
+            step(&mut s, sample(2, 30), Some(LoopRequest::Renew(60))).1,
+            Some(Ack::Done)
+        );
+        for (c, now) in [(3, 50), (4, 59)] {
+            let t = step(&mut s, sample(c, now), None).0.unwrap().trace;
+            assert_eq!(t.gains_version, 7, "cycle {c}");
+            assert_eq!(t.flags & trace_flags::REVERTED, 0);
+        }
+        let t = step(&mut s, sample(5, 60), None).0.unwrap().trace;
+        assert_eq!(t.gains_version, 0, "the lease ends at 60");
+        assert_eq!(
+            t.flags & (trace_flags::TRIAL | trace_flags::REVERTED),
+            trace_flags::REVERTED
+        );
+        assert_eq!(s.gains_in_force().gains, Some(committed));
+        let (w, n) = s.withdrawals();
+        assert_eq!(
+            (w.map(|w| (w.cause, w.cycle)), n),
+            (Some((RevertCause::LeaseLapsed, 5)), 1)
+        );
+        let t = step(&mut s, sample(6, 70), None).0.unwrap().trace;
+        assert_eq!(t.flags & trace_flags::REVERTED, 0, "flagged once");
+        assert_eq!(
+            step(&mut s, sample(7, 80), Some(LoopRequest::Renew(200))).1,
+            Some(Ack::NoTrial)
+        );
+        assert_eq!(
+            step(&mut s, sample(8, 90), Some(LoopRequest::Release)).1,
+            Some(Ack::NoTrial)
+        );
+    }
+
+    #[test]
+    fn a_trial_after_a_trial_falls_back_to_the_committed_gains_and_a_commit_ends_the_trial() {
+        let mut s = servo();
+        let start = gains(60.0, 0.01);
+        s.start_on(start, 4).unwrap();
+        step(&mut s, sample(0, 1), None);
+        step(&mut s, sample(1, 2), trial(gains(100.0, 0.005), 5, 1000));
+        step(&mut s, sample(2, 3), trial(gains(120.0, 0.005), 6, 1000));
+        assert_eq!(
+            step(&mut s, sample(3, 4), Some(LoopRequest::Release)).1,
             Some(Ack::Done)
         );
         let f = s.gains_in_force();
-        assert_eq!((f.gains, f.version, f.effective_cycle), (Some(g), 1, 1));
-        let (out, _) = step(&mut s, sample(2, 3), None);
-        assert_eq!(out.unwrap().trace.gains_version, 1);
+        assert_eq!(
+            (f.gains, f.version, f.committed_version),
+            (Some(start), 4, 4)
+        );
+        assert_eq!(
+            s.withdrawals().0.map(|w| w.cause),
+            Some(RevertCause::Released)
+        );
+        step(&mut s, sample(4, 5), trial(gains(100.0, 0.005), 7, 1000));
+        let g = gains(80.0, 0.01);
+        step(&mut s, sample(5, 6), commit(g, 8));
+        let t = step(&mut s, sample(6, 2000), None).0.unwrap().trace;
+        assert_eq!(
+            (t.gains_version, t.flags & trace_flags::TRIAL),
+            (8, 0),
+            "committed: no lease"
+        );
+        assert_eq!(s.gains_in_force().gains, Some(g));
+    }
+
+    #[test]
+    fn the_guard_withdraws_a_chattering_trial_at_the_next_cycle_boundary() {
+        let mut s = servo();
+        step(&mut s, sample_at(0, 0.0), Some(LoopRequest::Enable));
+        step(
+            &mut s,
+            sample_at(1, 0.0),
+            trial(gains(500.0, 1e-4), 3, u64::MAX),
+        );
+        // A position flipping by 1 µm each cycle: σ swings through the boundary layer and the
+        // switching force between ±κ, far past the guard's chatter limit.
+        let mut tripped = None;
+        for c in 2..100u64 {
+            let y = if c % 2 == 0 { 1e-6 } else { -1e-6 };
+            let t = step(&mut s, sample_at(c, y), None).0.unwrap().trace;
+            if t.flags & trace_flags::REVERTED != 0 {
+                tripped = Some((c, t));
+                break;
+            }
+            assert_eq!(t.gains_version, 3);
+        }
+        let (c, t) = tripped.expect("the guard tripped");
+        assert_eq!((t.gains_version, t.state), (0, ServoState::Enabled as u32));
+        let w = s.withdrawals().0.unwrap();
+        assert_eq!((w.cause, w.cycle), (RevertCause::GuardChatter, c));
+        assert!(w.value > s.p.guard.chatter_n, "{}", w.value);
+        assert_eq!(s.state(), ServoState::Enabled);
     }
 
     fn sample_at(cycle: u64, y: f64) -> Option<EncoderSample> {

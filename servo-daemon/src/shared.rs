@@ -31,9 +31,23 @@ pub enum LoopRequest {
     Scan(ScanProfile),
     /// Faulted → Disabled.
     ResetFault,
-    /// New ISMC gains, built through [`crate::config::GainEnvelope::check`]; the loop keeps
-    /// every state.
-    SetGains(IsmcGains),
+    /// New ISMC gains, built through [`crate::config::GainEnvelope::check`], under the
+    /// version the control plane gave them; the loop keeps every state. Committed
+    /// (`trial_until_ns` none) they are what a trial falls back to; on trial they are
+    /// withdrawn at the first cycle that wakes at or after `trial_until_ns`, or when the
+    /// guard trips.
+    Gains {
+        /// κ, ε.
+        gains: IsmcGains,
+        /// Their version.
+        version: u64,
+        /// The trial's lease: CLOCK_MONOTONIC ns.
+        trial_until_ns: Option<u64>,
+    },
+    /// Extends the trial in force to this CLOCK_MONOTONIC time, ns.
+    Renew(u64),
+    /// Ends the trial in force: back to the committed gains.
+    Release,
     /// Only the reply: the gains in force.
     GetGains,
 }
@@ -57,6 +71,8 @@ pub enum Ack {
     NotFaulted,
     /// Gains refused: the law has no κ, ε.
     NoGains,
+    /// Renew or release refused: no trial in force (its lease lapsed, or the guard tripped).
+    NoTrial,
 }
 
 /// The gains the law runs with, as the loop (their one owner) reports them.
@@ -68,6 +84,10 @@ pub struct GainsInForce {
     pub version: u64,
     /// First cycle computed with them.
     pub effective_cycle: u64,
+    /// Version of the committed gains.
+    pub committed_version: u64,
+    /// On trial: the lease's end, CLOCK_MONOTONIC ns.
+    pub trial_until_ns: Option<u64>,
 }
 
 /// The loop's answer to one request.
@@ -201,6 +221,22 @@ pub struct Telemetry {
     pub stale_setpoints: AtomicU64,
     /// Version of the gains in force.
     pub gains_version: AtomicU64,
+    /// Version of the committed gains.
+    pub committed_version: AtomicU64,
+    /// The gains in force are on trial.
+    pub gains_trial: AtomicBool,
+    /// Trials withdrawn.
+    pub reverts: AtomicU64,
+    /// `RevertCause` of the last withdrawal.
+    pub last_revert: AtomicU32,
+    /// Its cycle.
+    pub revert_cycle: AtomicU64,
+    /// The guard's measure that tripped it (f64 bits; NaN otherwise).
+    pub revert_value: AtomicU64,
+    /// κ and ε in force (f64 bits), for laws that have them.
+    pub kappa: AtomicU64,
+    /// ε.
+    pub eps: AtomicU64,
     /// Trace samples dropped because the trace queue was full.
     pub trace_dropped: AtomicU64,
     /// Last position, error and command (f64 bits).
@@ -265,9 +301,6 @@ pub struct Shared {
     pub trace: ArrayQueue<TraceSample>,
     /// Set to stop the loop (signal or shutdown request).
     pub stop: &'static AtomicBool,
-    /// The gains in force are past the κ/ε stability bound (the control plane took them
-    /// with an override).
-    pub gains_past_limit: AtomicBool,
 }
 
 impl Shared {
@@ -279,7 +312,6 @@ impl Shared {
             tele: Telemetry::default(),
             trace: ArrayQueue::new(TRACE_QUEUE),
             stop,
-            gains_past_limit: AtomicBool::new(false),
         }
     }
 }

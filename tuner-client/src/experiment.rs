@@ -41,6 +41,18 @@ impl Measured {
 pub trait Experiment {
     /// Runs the experiment with `gains`.
     fn run(&mut self, gains: IsmcGains) -> Result<Measured, String>;
+
+    /// Ends the session with its best gains (`cost` their J): on the machine, offered, and
+    /// committed if `commit`, else the committed ones back; what is in force, in words.
+    /// Nothing for a simulation.
+    fn conclude(
+        &mut self,
+        _best: IsmcGains,
+        _cost: f64,
+        _commit: bool,
+    ) -> Result<Option<String>, String> {
+        Ok(None)
+    }
 }
 
 /// Why a trace does not (yet) hold an experiment.
@@ -52,6 +64,9 @@ pub enum CutError {
     /// The trace is whole but not an experiment of these gains (someone else changed the
     /// gains, or the daemon left Enabled).
     Invalid(String),
+    /// The daemon withdrew the trial gains at this cycle (their lease lapsed, or the guard
+    /// tripped: its status says which).
+    Withdrawn(u64),
     /// The trace stops before the end of the window.
     Incomplete(&'static str),
 }
@@ -60,6 +75,7 @@ impl std::fmt::Display for CutError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             CutError::Disturbed(m) | CutError::Invalid(m) => f.write_str(m),
+            CutError::Withdrawn(c) => write!(f, "the daemon withdrew the trial gains at cycle {c}"),
             CutError::Incomplete(m) => f.write_str(m),
         }
     }
@@ -211,6 +227,9 @@ pub fn cut(
                 s.cycle,
                 first.cycle + i as u64 - 1
             )));
+        }
+        if s.flags & trace_flags::REVERTED != 0 {
+            return Err(CutError::Withdrawn(s.cycle));
         }
         if s.gains_version != version {
             return Err(CutError::Invalid(format!(

@@ -70,19 +70,34 @@ impl Axis {
         }
     }
 
-    /// A gains request (get or set); `Err` with the daemon's reason if refused.
+    /// A gains request; `Err` with the daemon's reason if refused.
     pub fn gains(
         &self,
         req: GainsRequest,
         pump: &mut dyn FnMut() -> Result<(), String>,
     ) -> Result<GainsReply, String> {
-        let client = self.ports().gains().client().map_err(|e| e.to_string())?;
-        let r = call(&client, req, &self.name, pump)?;
+        let r = self.gains_reply(req, pump)?;
         if r.accepted == 1 {
             Ok(r)
         } else {
             Err(reason(&r.message))
         }
+    }
+
+    /// A gains request's reply, refused or not.
+    pub fn gains_reply(
+        &self,
+        req: GainsRequest,
+        pump: &mut dyn FnMut() -> Result<(), String>,
+    ) -> Result<GainsReply, String> {
+        call(&self.gains_client()?, req, &self.name, pump)
+    }
+
+    /// A client of the gains service.
+    pub fn gains_client(
+        &self,
+    ) -> Result<Client<ipc::Service, GainsRequest, (), GainsReply, ()>, String> {
+        self.ports().gains().client().map_err(|e| e.to_string())
     }
 
     /// The newest status sample (published at ≈ 10 Hz: up to 0.1 s old).

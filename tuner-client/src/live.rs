@@ -8,10 +8,11 @@ use control::ismc::IsmcGains;
 use control::ismc::wafer_exchange::WaferExchange;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
-use ipc_types::{GainsRequest, RequestKind, TraceSample};
+use ipc_types::{GainsOp, GainsRequest, RequestKind, RevertCause, TraceSample};
 
 use crate::experiment::{CutError, Experiment, Measured, Shape, cut};
-use crate::ipc::Axis;
+use crate::ipc::{Axis, idle, reason};
+use crate::lease::Lease;
 
 /// Runs of one experiment that were disturbed (trace samples lost, commands not applied as
 /// computed) before it gives up: a host that stalls a few times a minute disturbs one run
@@ -49,6 +50,8 @@ pub(crate) struct Tap {
     next: Option<u64>,
     /// Trace samples lost while collecting.
     pub(crate) lost: Option<String>,
+    /// The lease of a session's trial gains, renewed while the trace is drained.
+    lease: Option<Lease>,
 }
 
 impl Tap {
@@ -63,10 +66,14 @@ impl Tap {
             from: 0,
             next: None,
             lost: None,
+            lease: None,
         })
     }
 
     pub(crate) fn pump(&mut self) -> Result<(), String> {
+        if let Some(l) = self.lease.as_mut() {
+            l.tick();
+        }
         while let Some(s) = self.sub.receive().map_err(|e| format!("trace: {e:?}"))? {
             let s = *s.payload();
             if self.collecting && s.cycle >= self.from {
@@ -180,7 +187,8 @@ impl Live {
         profile: Option<String>,
         reset_law: bool,
     ) -> Result<Self, String> {
-        let tap = Tap::open(&axis)?;
+        let mut tap = Tap::open(&axis)?;
+        tap.lease = Some(Lease::new(&axis, crate::lease::LEASE_MS)?);
         let mut live = Self {
             axis,
             tap,
@@ -266,18 +274,21 @@ impl Live {
             }
         }
         let tap = &mut self.tap;
-        let reply = self
-            .axis
-            .gains(GainsRequest::set(gains.kappa(), gains.eps()), &mut || {
-                tap.pump()
-            })
-            .map_err(|e| {
-                Failed::Fatal(format!(
-                    "gains κ = {}, ε = {} refused: {e}",
-                    gains.kappa(),
-                    gains.eps()
-                ))
-            })?;
+        let lease_ms = tap
+            .lease
+            .as_ref()
+            .map_or(crate::lease::LEASE_MS, Lease::lease_ms);
+        let req = GainsRequest::trial(gains.kappa(), gains.eps(), lease_ms).by("tuner-client");
+        let reply = self.axis.gains(req, &mut || tap.pump()).map_err(|e| {
+            Failed::Fatal(format!(
+                "gains κ = {}, ε = {} refused: {e}",
+                gains.kappa(),
+                gains.eps()
+            ))
+        })?;
+        if let Some(l) = self.tap.lease.as_mut() {
+            l.started();
+        }
         let c = reply.effective_cycle;
         self.tap.keep_from(c);
         let pre_roll = self.cycles(self.exp.pre_roll_s);
@@ -316,6 +327,7 @@ impl Live {
                     return Ok(m);
                 }
                 Err(CutError::Disturbed(m)) => return Err(Failed::Disturbed(m)),
+                Err(CutError::Withdrawn(c)) => return Err(self.withdrawn(gains, c)),
                 Err(CutError::Invalid(m)) => return Err(Failed::Fatal(m)),
                 Err(CutError::Incomplete(m)) if t0.elapsed() > PROGRESS_TIMEOUT => {
                     return Err(Failed::Fatal(format!(
@@ -326,6 +338,78 @@ impl Live {
                 }
                 Err(CutError::Incomplete(_)) => std::thread::sleep(Duration::from_micros(200)),
             }
+        }
+    }
+}
+
+impl Live {
+    /// What a withdrawal of the trial at `cycle` means for the session: a lapsed lease (the
+    /// host stalled the tuner past it) is a disturbance; a guard trip ends the session, as
+    /// the gains it would try next are as unsafe.
+    fn withdrawn(&self, gains: IsmcGains, cycle: u64) -> Failed {
+        let st = match self.axis.status_now() {
+            Ok(s) => s,
+            Err(e) => return Failed::Fatal(e),
+        };
+        let cause = RevertCause::try_from(st.last_revert).unwrap_or(RevertCause::None);
+        let what = format!(
+            "the daemon withdrew the trial κ = {}, ε = {} at cycle {cycle} ({})",
+            gains.kappa(),
+            gains.eps(),
+            cause.name()
+        );
+        match cause {
+            RevertCause::LeaseLapsed => {
+                Failed::Disturbed(format!("{what}: the tuner was held up past its lease"))
+            }
+            _ => Failed::Fatal(format!(
+                "{what}; the committed gains v{} are in force",
+                st.committed_version
+            )),
+        }
+    }
+
+    /// Ends the session's trials: offers the best gains, then commits them or goes back to
+    /// the committed ones. Returns what is in force, in words.
+    pub fn conclude(&mut self, best: IsmcGains, cost: f64, commit: bool) -> Result<String, String> {
+        let tap = &mut self.tap;
+        let offer = GainsRequest {
+            cost,
+            ..GainsRequest::with_gains(GainsOp::Offer, best.kappa(), best.eps())
+        }
+        .by("tuner-client tune");
+        self.axis.gains(offer, &mut || tap.pump())?;
+        let op = match commit {
+            true => GainsOp::Commit,
+            false => GainsOp::Release,
+        };
+        if let Some(l) = self.tap.lease.as_mut() {
+            l.active = false;
+        }
+        let r = self
+            .axis
+            .gains_reply(GainsRequest::of(op).by("tuner-client tune"), &mut idle)?;
+        match (commit, r.accepted) {
+            (true, 1) => Ok(reason(&r.message)),
+            (true, _) => Err(format!("commit refused: {}", reason(&r.message))),
+            // Released, or withdrawn already: the committed gains are in force either way.
+            (false, _) => Ok(format!(
+                "committed gains v{} in force; the best offered: `tuner-client gains commit` commits them",
+                r.committed_version
+            )),
+        }
+    }
+}
+
+impl Drop for Live {
+    /// A session that ends early (an error) gives its trial back at once rather than at the
+    /// lease's end.
+    fn drop(&mut self) {
+        if self.tap.lease.as_ref().is_some_and(|l| l.active) {
+            let _ = self.axis.gains_reply(
+                GainsRequest::of(GainsOp::Release).by("tuner-client"),
+                &mut idle,
+            );
         }
     }
 }
@@ -349,6 +433,14 @@ impl Experiment for Live {
         Err(format!(
             "{ATTEMPTS} runs in a row disturbed (last: {why}); is the machine overloaded? (`tuner-client status` counts missed samples and late commands)"
         ))
+    }
+    fn conclude(
+        &mut self,
+        best: IsmcGains,
+        cost: f64,
+        commit: bool,
+    ) -> Result<Option<String>, String> {
+        Live::conclude(self, best, cost, commit).map(Some)
     }
 }
 

@@ -4,6 +4,7 @@
 
 mod experiment;
 mod ipc;
+mod lease;
 mod live;
 mod measure;
 mod offline;
@@ -19,7 +20,7 @@ use clap::{Args, Parser, Subcommand};
 use control::ismc::wafer_exchange::WaferExchange;
 use control::ismc::{IsmcGains, IsmcMode};
 use indicatif::{ProgressBar, ProgressStyle};
-use ipc_types::{GainsRequest, LawKind, LawMode, RequestKind, ServoState};
+use ipc_types::{GainsOp, GainsRequest, LawKind, LawMode, RequestKind, ServoState};
 
 use experiment::{Experiment, LawKnowledge, Shape, Simulated};
 use ipc::{Axis, idle};
@@ -103,9 +104,15 @@ enum Command {
         op: GainsCommand,
     },
     /// Self-tune κ, ε by Gauss-Newton: each iteration runs the wafer-exchange move on the
-    /// daemon, takes the error over the performance window from the trace, and pushes the
-    /// update. Leaves the best gains in force.
+    /// daemon with trial gains (held under a lease this tool renews: if it stops, the
+    /// daemon goes back to the committed gains), takes the error over the performance
+    /// window from the trace, and pushes the update. At the end the best gains are offered
+    /// to the daemon, and committed with --commit; without it the committed gains come back
+    /// and `gains commit` commits the offer later.
     Tune {
+        /// Commit the best gains at the end (persisted by the daemon, in its history).
+        #[arg(long)]
+        commit: bool,
         /// Experiments to run.
         #[arg(long, default_value_t = 15)]
         iterations: usize,
@@ -188,26 +195,73 @@ struct Setup {
 
 #[derive(Debug, Subcommand)]
 enum GainsCommand {
-    /// Print the gains in force, their version and the cycle they took effect.
+    /// Print the gains in force, their version, the cycle they took effect and the
+    /// committed version (a trial, if one is in force, falls back to it).
     Get {
         /// As one JSON object.
         #[arg(long)]
         json: bool,
     },
-    /// Set κ and ε; the daemon checks them against its envelope and applies them at a cycle
-    /// boundary without resetting the law.
+    /// Commit κ and ε: the daemon checks them against its envelope, applies them at a cycle
+    /// boundary without resetting the law, and keeps them across restarts.
     Set {
-        /// κ, N.
-        #[arg(long, allow_negative_numbers = true)]
-        kappa: f64,
-        /// ε, m/s.
-        #[arg(long, allow_negative_numbers = true)]
-        eps: f64,
-        /// Take them even past the κ/ε stability bound of the daemon's envelope (the loop
-        /// will chatter; the status says so while they are in force).
-        #[arg(long)]
-        past_stability_limit: bool,
+        #[command(flatten)]
+        gains: GainsArgs,
     },
+    /// Try κ and ε for a while: the daemon withdraws them when the lease ends (or the guard
+    /// trips) and the committed gains come back.
+    Try {
+        #[command(flatten)]
+        gains: GainsArgs,
+        /// How long, ms (at most the daemon's tuning.lease_max_ms).
+        #[arg(long, default_value_t = 5000)]
+        lease_ms: u32,
+    },
+    /// End the trial in force now.
+    Release,
+    /// Commit the gains the last tuning session offered.
+    Commit,
+    /// List every commit: version, gains, J where a tune found them, when, which tool.
+    History {
+        /// As one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Commit again earlier gains: those of --to VERSION (0: the config's), else the commit
+    /// before the last.
+    Rollback {
+        /// The version to go back to.
+        #[arg(long)]
+        to: Option<u64>,
+    },
+}
+
+/// The gains of a set or a try.
+#[derive(Debug, Args)]
+struct GainsArgs {
+    /// κ, N.
+    #[arg(long, allow_negative_numbers = true)]
+    kappa: f64,
+    /// ε, m/s.
+    #[arg(long, allow_negative_numbers = true)]
+    eps: f64,
+    /// Take them even past the κ/ε stability bound of the daemon's envelope (the loop
+    /// will chatter; the status says so while they are in force).
+    #[arg(long)]
+    past_stability_limit: bool,
+}
+
+impl GainsArgs {
+    fn request(&self, op: GainsOp) -> GainsRequest {
+        let flags = match self.past_stability_limit {
+            true => ipc_types::gains_flags::PAST_STABILITY_LIMIT,
+            false => 0,
+        };
+        GainsRequest {
+            flags,
+            ..GainsRequest::with_gains(op, self.kappa, self.eps)
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -274,7 +328,17 @@ fn run(cli: &Cli) -> Result<(), String> {
             from,
             json,
             setup,
-        } => return tune(&cli.axis, *iterations, *beta, from.as_deref(), *json, setup),
+            commit,
+        } => {
+            let opts = TuneOptions {
+                iterations: *iterations,
+                beta: *beta,
+                from: from.as_deref(),
+                json: *json,
+                commit: *commit,
+            };
+            return tune(&cli.axis, &opts, setup);
+        }
         Command::Sweep {
             kappa,
             eps,
@@ -328,31 +392,86 @@ fn run(cli: &Cli) -> Result<(), String> {
 fn gains(axis: &Axis, op: &GainsCommand) -> Result<(), String> {
     let req = match op {
         GainsCommand::Get { .. } => GainsRequest::get(),
-        GainsCommand::Set {
-            kappa,
-            eps,
-            past_stability_limit,
-        } => GainsRequest {
-            flags: if *past_stability_limit {
-                ipc_types::gains_flags::PAST_STABILITY_LIMIT
-            } else {
-                0
-            },
-            ..GainsRequest::set(*kappa, *eps)
+        GainsCommand::History { json } => return history(axis, *json),
+        GainsCommand::Set { gains } => gains.request(GainsOp::Set),
+        GainsCommand::Try { gains, lease_ms } => GainsRequest {
+            lease_ms: *lease_ms,
+            ..gains.request(GainsOp::Try)
+        },
+        GainsCommand::Release => GainsRequest::of(GainsOp::Release),
+        GainsCommand::Commit => GainsRequest::of(GainsOp::Commit),
+        GainsCommand::Rollback { to } => GainsRequest {
+            version: to.unwrap_or(u64::MAX),
+            ..GainsRequest::of(GainsOp::Rollback)
         },
     };
-    let r = axis.gains(req, &mut idle)?;
+    let op_name = GainsOp::try_from(req.op).map_or("?", |o| o.name());
+    let r = axis.gains(req.by(&format!("tuner-client gains {op_name}")), &mut idle)?;
     let name = &axis.name;
     match op {
         GainsCommand::Get { json: true } => println!(
             "{}",
-            serde_json::json!({"axis": name, "kappa": r.kappa, "eps": r.eps, "version": r.version, "effective_cycle": r.effective_cycle})
+            serde_json::json!({"axis": name, "kappa": r.kappa, "eps": r.eps, "version": r.version, "effective_cycle": r.effective_cycle, "committed_version": r.committed_version, "trial": r.trial == 1})
         ),
-        GainsCommand::Get { json: false } => println!(
-            "axis {name}: kappa {} N  eps {} m/s  version {}  since cycle {}",
-            r.kappa, r.eps, r.version, r.effective_cycle
-        ),
-        GainsCommand::Set { .. } => println!("gains v{}: {}", r.version, ipc::reason(&r.message)),
+        GainsCommand::Get { json: false } => {
+            let trial = match r.trial {
+                1 => format!(" (on trial; committed v{})", r.committed_version),
+                _ => String::new(),
+            };
+            println!(
+                "axis {name}: kappa {} N  eps {} m/s  version {}{trial}  since cycle {}",
+                r.kappa, r.eps, r.version, r.effective_cycle
+            )
+        }
+        _ => println!("{}", ipc::reason(&r.message)),
+    }
+    Ok(())
+}
+
+/// `gains history`: every entry, one request each.
+fn history(axis: &Axis, json: bool) -> Result<(), String> {
+    let mut rows = Vec::new();
+    loop {
+        let req = GainsRequest {
+            version: rows.len() as u64,
+            ..GainsRequest::of(GainsOp::History)
+        };
+        let r = axis.gains(req, &mut idle)?;
+        if rows.len() >= r.entries as usize {
+            break;
+        }
+        rows.push(r.entry);
+    }
+    if json {
+        let rows: Vec<_> = rows
+            .iter()
+            .map(|e| serde_json::json!({"version": e.version, "kappa": e.kappa, "eps": e.eps, "cost": e.cost.is_finite().then_some(e.cost), "unix_time_ns": e.unix_time_ns, "tool": ipc_types::get_str(&e.tool), "past_limit": e.past_limit == 1}))
+            .collect();
+        println!(
+            "{}",
+            serde_json::json!({"axis": axis.name, "history": rows})
+        );
+        return Ok(());
+    }
+    if rows.is_empty() {
+        println!(
+            "axis {}: no commits: the config's gains are in force",
+            axis.name
+        );
+    }
+    for e in &rows {
+        let cost = match e.cost.is_finite() {
+            true => format!("J {:.4e} m²", e.cost),
+            false => "J -".into(),
+        };
+        println!(
+            "v{:<5} kappa {:<10} eps {:<10} {cost:<16} unix {:.0} s  {}",
+            e.version,
+            e.kappa,
+            e.eps,
+            e.unix_time_ns as f64 / 1e9,
+            ipc_types::get_str(&e.tool)
+        );
     }
     Ok(())
 }
@@ -507,15 +626,20 @@ fn experiments(
     Ok((Box::new(live), knowledge, format!("{clock} over IPC")))
 }
 
-fn tune(
-    axis_name: &str,
+/// What `tune` was asked.
+struct TuneOptions<'a> {
     iterations: usize,
     beta: f64,
-    from: Option<&str>,
+    from: Option<&'a str>,
     json: bool,
-    setup: &Setup,
-) -> Result<(), String> {
-    let start = match from {
+    commit: bool,
+}
+
+fn tune(axis_name: &str, o: &TuneOptions, setup: &Setup) -> Result<(), String> {
+    if o.commit && setup.simulate {
+        return Err("--commit commits on the daemon: not with --simulate".into());
+    }
+    let start = match o.from {
         Some(s) => sweep::parse_gains(s).map_err(|e| format!("--from {e}"))?,
         None if setup.simulate => IsmcGains::new(40.0, 0.02).map_err(|e| e.0)?,
         None => {
@@ -524,8 +648,8 @@ fn tune(
         }
     };
     let (mut exp, knowledge, where_) = experiments(axis_name, setup)?;
-    let cfg = tuning::config(beta)?;
-    let pb = ProgressBar::new(iterations as u64);
+    let cfg = tuning::config(o.beta)?;
+    let pb = ProgressBar::new(o.iterations as u64);
     pb.set_style(
         ProgressStyle::with_template("tuning [{bar:40}] {pos}/{len} {msg}")
             .expect("valid template")
@@ -535,7 +659,7 @@ fn tune(
         exp.as_mut(),
         tuning::Tuning::new(&knowledge, cfg)?,
         start,
-        iterations,
+        o.iterations,
         |r| {
             pb.set_message(format!(
                 "κ {:.2} ε {:.5} J {:.4e}",
@@ -548,13 +672,8 @@ fn tune(
     )?;
     pb.finish_and_clear();
     let best = tuning::best(&rows).ok_or("no experiment was accepted")?;
-    let left = if setup.simulate {
-        None
-    } else {
-        let b = best.tried;
-        Some(Axis::connect(axis_name)?.gains(GainsRequest::set(b.kappa(), b.eps()), &mut idle)?)
-    };
-    if json {
+    let in_force = exp.conclude(best.tried, best.cost, o.commit)?;
+    if o.json {
         println!(
             "{}",
             serde_json::json!({
@@ -563,17 +682,15 @@ fn tune(
                 "config": cfg,
                 "iterations": rows,
                 "best": {"kappa": best.tried.kappa(), "eps": best.tried.eps(), "cost": best.cost},
-                "left_in_force_version": left.map(|r| r.version),
+                "committed": o.commit,
+                "in_force": in_force,
             })
         );
     } else {
-        println!("self-tuning of axis {axis_name}, {where_}, β = {beta}:");
+        println!("self-tuning of axis {axis_name}, {where_}, β = {}:", o.beta);
         tuning::print_table(&rows);
-        if let Some(r) = left {
-            println!(
-                "left in force: gains version {} from cycle {}",
-                r.version, r.effective_cycle
-            );
+        if let Some(m) = in_force {
+            println!("{m}");
         }
     }
     Ok(())
