@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use serde::Deserialize;
+pub use servo_rt::config_error::ConfigError;
 
 use crate::cia402::SafeAction;
 use crate::pdo::{self, Object};
@@ -132,16 +133,6 @@ pub struct RealtimeSection {
     pub cpu: Option<usize>,
     /// SCHED_FIFO priority 1-99 (none: SCHED_OTHER).
     pub priority: Option<u8>,
-}
-
-/// A config that cannot be used: one line with the file, the key and the reason.
-#[derive(Debug)]
-pub struct ConfigError(pub String);
-
-impl std::fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
 }
 
 /// The checked configuration.

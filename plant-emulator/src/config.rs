@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+pub use servo_rt::config_error::ConfigError;
 
 /// The file as written.
 #[derive(Debug, Clone, Deserialize)]
@@ -160,16 +161,6 @@ pub enum FaultKind {
     Sequence,
     /// The emulator hangs (publishes and reads nothing) for `cycles` periods.
     Freeze,
-}
-
-/// A config that cannot be used: one line with the file, the key and the reason.
-#[derive(Debug)]
-pub struct ConfigError(pub String);
-
-impl std::fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
 }
 
 /// The checked configuration.

@@ -13,6 +13,7 @@ use control::scan::{ScanProfile, ScanSpec};
 use control::show::short;
 use ipc_types::{LawKind, LawMode};
 use serde::Deserialize;
+pub use servo_rt::config_error::ConfigError;
 
 /// The file as written.
 #[derive(Debug, Clone, Deserialize)]
@@ -442,16 +443,6 @@ pub struct Config {
     pub scans: BTreeMap<String, ScanProfile>,
 }
 
-/// A config that cannot be used: one line.
-#[derive(Debug)]
-pub struct ConfigError(pub String);
-
-impl std::fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
 fn positive(x: f64) -> bool {
     x.is_finite() && x > 0.0
 }
@@ -480,7 +471,7 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
 /// model file): everything but what depends on the machine it runs on, so a tool can read
 /// the config a recording carries.
 pub fn parse(text: &str, shown: &str, dir: &Path) -> Result<Config, ConfigError> {
-    let mut file: FileConfig = toml::from_str(&text).map_err(|e| {
+    let mut file: FileConfig = toml::from_str(text).map_err(|e| {
         ConfigError(law_error(shown, text).unwrap_or_else(|| toml_error(shown, text, &e)))
     })?;
     let bad = |key: &str, why: String| ConfigError(format!("{shown}: {key}: {why}"));
