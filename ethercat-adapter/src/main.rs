@@ -189,17 +189,7 @@ fn run(path: &std::path::Path) -> Result<(), String> {
             }
         })
     };
-    let rt = servo_rt::thread::setup_current(servo_rt::RtRequest {
-        cpu: f.realtime.cpu,
-        priority: f.realtime.priority,
-        prefault_stack_bytes: 0,
-    });
-    if !rt.ok() {
-        warn!(
-            "real-time setup incomplete ({}); running without it",
-            rt.reasons()
-        );
-    }
+    adapter::setup_realtime(f.realtime.cpu, f.realtime.priority);
     ipc_types::services::cleanup_and_count_alive("");
     let node = ipc_types::services::node(&format!("ethercat-adapter.{}", f.axis))
         .map_err(|e| e.to_string())?;
@@ -230,18 +220,16 @@ fn run(path: &std::path::Path) -> Result<(), String> {
     // The bus cycles allocate nothing from here: `EthercatDrive` counts them. (iceoryx2
     // 0.10's `send_copy` allocates one small Rc per sample, in the plant side's contract
     // code as in the emulator; ipc-types' allocation test leaves sending out too.)
-    let c = adapter::run(
+    let c = adapter::run_and_join(
         &mut hw,
         &mut adapter::PassThrough,
         &out,
         &mut link,
         timing,
         stop,
-        |ev| events.push(ev),
+        events,
     )
     .map_err(|e| e.to_string());
-    stop.store(true, Ordering::Relaxed);
-    events.join();
     let _ = logger.join();
     let c = c?;
     let b = hw.counters;

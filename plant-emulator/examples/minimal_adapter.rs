@@ -76,19 +76,16 @@ fn main() -> Result<(), String> {
         since_ns: 0,
         last_latch_ns: None,
     };
-    let c = adapter::run(
+    let c = adapter::run_and_join(
         &mut mass,
         &mut PassThrough,
         &out,
         &mut link,
         timing,
         stop,
-        |ev| events.push(ev),
+        events,
     )
-    .map_err(|e| e.to_string());
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    events.join();
-    let c = c?;
+    .map_err(|e| e.to_string())?;
     eprintln!(
         "minimal adapter: {} samples, {} commands ({} late)",
         c.samples, c.commands, c.late_commands

@@ -505,6 +505,39 @@ pub fn run<H: Hardware, F: SampleFilter>(
     Ok(cmds.counters)
 }
 
+/// [`run`] with its events handed to `events`, then `stop` set and `events` joined, so
+/// every event is handled before the caller reports the counters.
+pub fn run_and_join<H: Hardware, F: SampleFilter>(
+    hw: &mut H,
+    filter: &mut F,
+    out: &SampleOut,
+    link: &mut CommandLink<'_>,
+    timing: Timing,
+    stop: &AtomicBool,
+    events: EventThread,
+) -> Result<Counters, services::IpcError> {
+    let c = run(hw, filter, out, link, timing, stop, |ev| events.push(ev));
+    stop.store(true, Ordering::Relaxed);
+    events.join();
+    c
+}
+
+/// Makes the calling thread the cycle's thread (pinned, SCHED_FIFO as asked). A plant side
+/// runs on without what is refused, with one warning: the daemon's watchdog judges it.
+pub fn setup_realtime(cpu: Option<usize>, priority: Option<u8>) {
+    let rt = servo_rt::thread::setup_current(servo_rt::RtRequest {
+        cpu,
+        priority,
+        prefault_stack_bytes: 0,
+    });
+    if !rt.ok() {
+        tracing::warn!(
+            "real-time setup incomplete ({}); running without it",
+            rt.reasons()
+        );
+    }
+}
+
 /// The plant's own clock: latch and publish at each sync instant, close each period with
 /// whatever command came in it.
 #[allow(clippy::too_many_arguments)]

@@ -54,17 +54,7 @@ fn run(cli: &Cli) -> Result<(), String> {
     // The cycle never logs: its events go through a queue to a thread that does.
     let timeout_cycles = config.file.watchdog.command_timeout_cycles;
     let events = adapter::EventThread::spawn(stop, move |ev| log_event(ev, timeout_cycles));
-    let rt = servo_rt::thread::setup_current(servo_rt::RtRequest {
-        cpu: config.file.realtime.cpu,
-        priority: config.file.realtime.priority,
-        prefault_stack_bytes: 0,
-    });
-    if !rt.ok() {
-        warn!(
-            "real-time setup incomplete ({}); running without it",
-            rt.reasons()
-        );
-    }
+    adapter::setup_realtime(config.file.realtime.cpu, config.file.realtime.priority);
 
     ipc_types::services::cleanup_and_count_alive("");
     let node =
@@ -98,19 +88,16 @@ fn run(cli: &Cli) -> Result<(), String> {
         },
         timing.command_timeout_cycles
     );
-    let c = adapter::run(
+    let c = adapter::run_and_join(
         &mut stage,
         &mut faults,
         &out,
         &mut link,
         timing,
         stop,
-        |ev| events.push(ev),
+        events,
     )
-    .map_err(|e| e.to_string());
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    events.join();
-    let c = c?;
+    .map_err(|e| e.to_string())?;
     info!(
         "plant-emulator: stopped: {} samples, {} commands ({} late), {} periods on the safe input, {} sync instants latched but not published in time, {} stalls past {} ms (taken as paused)",
         c.samples,
