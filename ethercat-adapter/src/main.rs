@@ -14,7 +14,7 @@ use ethercat_adapter::pdo::{Layout, Object};
 use ethercat_adapter::scaling::Scaling;
 use ethercat_adapter::{config, drive};
 use plant_emulator::adapter;
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 #[global_allocator]
 static GLOBAL: servo_rt::alloc::CountingAlloc = servo_rt::alloc::CountingAlloc;
@@ -49,13 +49,7 @@ fn main() -> ExitCode {
         (None, Some(c)) => run(c),
         (None, None) => Err("--config FILE is required".into()),
     };
-    match r {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            error!("{e}");
-            ExitCode::FAILURE
-        }
-    }
+    servo_rt::logging::exit_code(r)
 }
 
 fn pdo_lines(sd: &SubDeviceInfo) -> Vec<String> {

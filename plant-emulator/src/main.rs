@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 /// Emulates a motion stage (model, disturbances, seeded noise, fault injection) for a servo-daemon, over iceoryx2.
 #[derive(Debug, Parser)]
@@ -35,13 +35,7 @@ enum ClockArg {
 fn main() -> ExitCode {
     servo_rt::logging::init();
     let cli = Cli::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            error!("{e}");
-            ExitCode::FAILURE
-        }
-    }
+    servo_rt::logging::exit_code(run(&cli))
 }
 
 fn run(cli: &Cli) -> Result<(), String> {

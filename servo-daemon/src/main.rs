@@ -15,7 +15,7 @@ use servo_daemon::servo_loop::{self, Clock, PlantWake, Servo, ServoParams};
 use servo_daemon::shared::Shared;
 use servo_daemon::{ports, trace};
 use servo_rt::{RtReport, RtRequest};
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 #[global_allocator]
 static GLOBAL: servo_rt::alloc::CountingAlloc = servo_rt::alloc::CountingAlloc;
@@ -47,13 +47,7 @@ enum ClockArg {
 fn main() -> ExitCode {
     servo_rt::logging::init();
     let cli = Cli::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            error!("{e}");
-            ExitCode::FAILURE
-        }
-    }
+    servo_rt::logging::exit_code(run(&cli))
 }
 
 fn run(cli: &Cli) -> Result<(), String> {
