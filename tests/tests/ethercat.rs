@@ -242,6 +242,16 @@ fn lines_in_order(log: &str, wanted: &[&str]) -> Result<(), String> {
     Ok(())
 }
 
+/// The drive in its namespace, the stack on it, and the axis enabled: where the move and
+/// fault tests start. Bind all three: dropping them (stack, drive, namespace) ends the test.
+fn enabled_stack(axis: &str) -> (Netns, Drive, EcatStack) {
+    let ns = Netns::new();
+    let drive = Drive::start(&ns, &scratch(axis), &[]);
+    let stack = EcatStack::start(axis, &ns, "");
+    command_ok(axis, &["enable"]);
+    (ns, drive, stack)
+}
+
 #[test]
 fn ethercat_bring_up_assigns_the_configured_pdos_by_sdo_and_walks_cia402_in_order() {
     let _rt = realtime_turn();
@@ -360,10 +370,7 @@ fn wafer_exchange_cost(axis: &str) -> (f64, f64) {
 fn ethercat_closed_loop_wafer_exchange_move_completes_beside_the_emulator() {
     let _rt = realtime_turn();
     let axis = axis("ecat-move");
-    let ns = Netns::new();
-    let _drive = Drive::start(&ns, &scratch(&axis), &[]);
-    let stack = EcatStack::start(&axis, &ns, "");
-    command_ok(&axis, &["enable"]);
+    let (_ns, _drive, stack) = enabled_stack(&axis);
     let (j, max_e) = wafer_exchange_cost(&axis);
     let there = wait_status(&axis, Duration::from_secs(5), "the move settled", |s| {
         s["state"] != "enabled" || (s["position_m"].as_f64().unwrap() - 0.2).abs() < 1e-6
@@ -403,10 +410,7 @@ fn ethercat_closed_loop_wafer_exchange_move_completes_beside_the_emulator() {
 fn ethercat_drive_fault_faults_the_loop_with_its_error_code() {
     let _rt = realtime_turn();
     let axis = axis("ecat-dfault");
-    let ns = Netns::new();
-    let drive = Drive::start(&ns, &scratch(&axis), &[]);
-    let stack = EcatStack::start(&axis, &ns, "");
-    command_ok(&axis, &["enable"]);
+    let (_ns, drive, stack) = enabled_stack(&axis);
     wait_log(
         &stack.adapter,
         "→ Operation Enabled",
@@ -443,10 +447,7 @@ fn ethercat_drive_fault_faults_the_loop_with_its_error_code() {
 fn ethercat_link_down_mid_move_faults_in_the_configured_cycles_and_recovers_after_reset() {
     let _rt = realtime_turn();
     let axis = axis("ecat-link");
-    let ns = Netns::new();
-    let _drive = Drive::start(&ns, &scratch(&axis), &[]);
-    let stack = EcatStack::start(&axis, &ns, "");
-    command_ok(&axis, &["enable"]);
+    let (ns, _drive, stack) = enabled_stack(&axis);
     command_ok(&axis, &["move", "--to", "0.2"]);
     std::thread::sleep(Duration::from_millis(100));
     let before = status(&axis, Duration::from_secs(5))["cycle"]
@@ -482,10 +483,7 @@ fn ethercat_link_down_mid_move_faults_in_the_configured_cycles_and_recovers_afte
 fn ethercat_wrong_working_counter_faults_after_the_configured_count() {
     let _rt = realtime_turn();
     let axis = axis("ecat-wkc");
-    let ns = Netns::new();
-    let drive = Drive::start(&ns, &scratch(&axis), &[]);
-    let stack = EcatStack::start(&axis, &ns, "");
-    command_ok(&axis, &["enable"]);
+    let (_ns, drive, stack) = enabled_stack(&axis);
     wait_log(
         &stack.adapter,
         "→ Operation Enabled",
