@@ -12,8 +12,8 @@ use std::time::Duration;
 use ethercrab::error::Error;
 use ethercrab::subdevice_group::{Op, PreOp};
 use ethercrab::{
-    Command, MainDevice, MainDeviceConfig, PduRx, PduStorage, PduTx, SubDeviceGroup,
-    SubDeviceState, Timeouts,
+    Command, MainDevice, MainDeviceConfig, PduRx, PduStorage, PduTx, SubDevice, SubDeviceGroup,
+    SubDeviceRef, SubDeviceState, Timeouts,
 };
 
 use crate::raw_socket::RawSocket;
@@ -107,6 +107,17 @@ fn ethercat_error(what: &str, e: Error) -> String {
     format!("{what}: {e}")
 }
 
+/// The SubDevice at `position`, for its SDOs; an unknown position is one line.
+fn preop_subdevice<'g>(
+    group: &'g Group<PreOp>,
+    md: &'static MainDevice<'static>,
+    position: u16,
+) -> Result<SubDeviceRef<'static, &'g SubDevice>, String> {
+    group
+        .subdevice(md, usize::from(position))
+        .map_err(|e| ethercat_error(&format!("SubDevice {position}"), e))
+}
+
 impl Bus {
     /// Opens `interface`, scans the bus and takes every SubDevice to PreOp.
     pub fn scan(interface: &str) -> Result<Self, String> {
@@ -194,11 +205,7 @@ impl Bus {
         pdo: u16,
         entries: &[u32],
     ) -> Result<(), String> {
-        let md = self.md;
-        let sd = self
-            .group
-            .subdevice(md, usize::from(position))
-            .map_err(|e| ethercat_error(&format!("SubDevice {position}"), e))?;
+        let sd = preop_subdevice(&self.group, self.md, position)?;
         let write = async {
             sd.sdo_write(assign, 0, 0u8).await?;
             sd.sdo_write(pdo, 0, 0u8).await?;
@@ -217,11 +224,7 @@ impl Bus {
 
     /// Reads an unsigned object of up to 32 bits by SDO.
     pub fn sdo_read_u32(&mut self, position: u16, index: u16) -> Result<u32, String> {
-        let md = self.md;
-        let sd = self
-            .group
-            .subdevice(md, usize::from(position))
-            .map_err(|e| ethercat_error(&format!("SubDevice {position}"), e))?;
+        let sd = preop_subdevice(&self.group, self.md, position)?;
         self.io
             .block_on(sd.sdo_read::<u32>(index, 0))
             .map_err(|e| ethercat_error(&format!("{}: SDO read {index:#06x}", sd.name()), e))
@@ -229,11 +232,7 @@ impl Bus {
 
     /// Writes a signed 8-bit object by SDO.
     pub fn sdo_write_i8(&mut self, position: u16, index: u16, v: i8) -> Result<(), String> {
-        let md = self.md;
-        let sd = self
-            .group
-            .subdevice(md, usize::from(position))
-            .map_err(|e| ethercat_error(&format!("SubDevice {position}"), e))?;
+        let sd = preop_subdevice(&self.group, self.md, position)?;
         self.io
             .block_on(sd.sdo_write(index, 0, v))
             .map_err(|e| ethercat_error(&format!("{}: SDO write {index:#06x}", sd.name()), e))
