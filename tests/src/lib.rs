@@ -354,6 +354,54 @@ pub fn run(bin_name: &str, args: &[&str]) -> Output {
         .expect("run")
 }
 
+/// `BIN args..`: (exit code, stdout, stderr). The code is `None` if a signal (an abort on
+/// panic) ended it.
+pub fn exec(bin_name: &str, args: &[&str]) -> (Option<i32>, String, String) {
+    let out = run(bin_name, args);
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// `recorder info FILE --json extra..`, which must succeed.
+pub fn info_json(file: &Path, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec!["info", file.to_str().unwrap(), "--json"];
+    args.extend_from_slice(extra);
+    let (code, out, err) = exec("recorder", &args);
+    assert_eq!(code, Some(0), "info {}: {err}", file.display());
+    serde_json::from_str(out.trim()).expect("info JSON")
+}
+
+/// Messages on the channel whose topic ends with `/stream`, in `info`'s JSON.
+pub fn channel_count(info: &serde_json::Value, stream: &str) -> u64 {
+    info["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| {
+            c["topic"]
+                .as_str()
+                .unwrap()
+                .ends_with(&format!("/{stream}"))
+        })
+        .map_or(0, |c| c["messages"].as_u64().unwrap())
+}
+
+/// 4 KiB of xorshift noise, the same bytes every run: a file that is not a recording.
+pub fn noise() -> Vec<u8> {
+    let mut noise = Vec::new();
+    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+    for _ in 0..4096 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        noise.push(x as u8);
+    }
+    noise
+}
+
 /// `tuner-client --axis AXIS args...`: (accepted, stdout+stderr).
 pub fn tuner(axis: &str, args: &[&str]) -> (bool, String) {
     let mut a = vec!["--axis", axis];

@@ -20,39 +20,6 @@ fn stop_recorder(mut rec: Proc) {
     );
 }
 
-/// `recorder args..`: (exit code, stdout, stderr). The code is `None` if a signal (an abort
-/// on panic) ended it.
-fn recorder(args: &[&str]) -> (Option<i32>, String, String) {
-    let out = run("recorder", args);
-    (
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn info_json(file: &Path) -> serde_json::Value {
-    let (code, out, err) = recorder(&["info", file.to_str().unwrap(), "--json"]);
-    assert_eq!(code, Some(0), "info {}: {err}", file.display());
-    serde_json::from_str(out.trim()).expect("info JSON")
-}
-
-/// Messages on the channel whose topic ends with `/stream`.
-fn channel_count(info: &serde_json::Value, stream: &str) -> u64 {
-    info["channels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| {
-            c["topic"]
-                .as_str()
-                .unwrap()
-                .ends_with(&format!("/{stream}"))
-        })
-        .map(|c| c["messages"].as_u64().unwrap())
-        .unwrap_or(0)
-}
-
 /// The 120-byte `#[repr(C)]` layout of a trace sample, little-endian (what the Python reader
 /// packs), so samples compare bit for bit, NaN included.
 fn pack(t: &TraceSample) -> Vec<u8> {
@@ -141,7 +108,7 @@ fn realtime_60s_recording_has_no_gaps_and_python_mcap_reads_every_trace_sample_e
         live.len()
     );
 
-    let info = info_json(&file);
+    let info = info_json(&file, &[]);
     assert_eq!(info["complete"], true, "{info}");
     assert_eq!(info["summary"], true, "{info}");
     // Every sample the daemon published is in the file, so the gaps the file reports are
@@ -232,21 +199,24 @@ fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid()
     rec.kill9();
     stack.stop(&axis);
 
-    let (code, out, err) = recorder(&["info", file.to_str().unwrap()]);
+    let (code, out, err) = exec("recorder", &["info", file.to_str().unwrap()]);
     assert_eq!(code, Some(0), "{err}");
     assert!(out.contains("TRUNCATED"), "{out}");
     assert!(err.contains("recover"), "{err}");
-    let cut = info_json(&file);
+    let cut = info_json(&file, &[]);
     assert_eq!(cut["complete"], false);
     assert!(cut["chunks"].as_u64().unwrap() >= 2, "{cut}");
     let cut_trace = channel_count(&cut, "trace");
     assert!(cut_trace > 1000, "{cut}");
 
     let fixed = dir.join("fixed.mcap");
-    let (code, out, err) = recorder(&["recover", file.to_str().unwrap(), fixed.to_str().unwrap()]);
+    let (code, out, err) = exec(
+        "recorder",
+        &["recover", file.to_str().unwrap(), fixed.to_str().unwrap()],
+    );
     assert_eq!(code, Some(0), "{err}");
     assert!(out.contains("lost"), "{out}");
-    let info = info_json(&fixed);
+    let info = info_json(&fixed, &[]);
     assert_eq!(info["complete"], true, "{info}");
     assert_eq!(info["summary"], true, "{info}");
     assert_eq!(info["chunks"], cut["chunks"]);
@@ -279,7 +249,7 @@ fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid()
         // A cut-off file is shown as far as it goes; a damaged chunk is refused in one line
         // unless skipped (tests/tests/recording_damage.rs checks which chunk it names).
         for args in [vec!["info", p], vec!["info", p, "--json"]] {
-            let (code, _, err) = recorder(&args);
+            let (code, _, err) = exec("recorder", &args);
             let refused =
                 code == Some(1) && err.trim().lines().count() == 1 && err.contains("damaged (");
             assert!(
@@ -292,11 +262,11 @@ fn kill9_mid_run_leaves_a_file_that_info_reads_in_part_and_recover_makes_valid()
             vec!["info", p, "--json", "--skip-damaged"],
             vec!["recover", p, out_file.to_str().unwrap()],
         ] {
-            let (code, _, err) = recorder(&args);
+            let (code, _, err) = exec("recorder", &args);
             assert_eq!(code, Some(0), "{what}: recorder {args:?}: {err}");
             assert!(!err.contains("panicked"), "{what}: {err}");
         }
-        assert_eq!(info_json(&out_file)["complete"], true, "{what}");
+        assert_eq!(info_json(&out_file, &[])["complete"], true, "{what}");
     }
 }
 
@@ -331,7 +301,7 @@ fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace(
     let mut gaps = (0, 0);
     let mut encoder_missing = 0;
     for p in &parts {
-        let info = info_json(p);
+        let info = info_json(p, &[]);
         assert_eq!(info["complete"], true, "{}", p.display());
         encoder_missing += reported_gaps(&info, "encoder").1;
         assert_eq!(info["metadata"]["daemon"]["clock"], "plant");
@@ -348,7 +318,7 @@ fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace(
     assert_eq!(gaps, source_gaps(&live));
     // The gains change: an event where the trace's version changed, and the values the
     // daemon reported for both versions.
-    let infos: Vec<serde_json::Value> = parts.iter().map(|p| info_json(p)).collect();
+    let infos: Vec<serde_json::Value> = parts.iter().map(|p| info_json(p, &[])).collect();
     let changes: Vec<&serde_json::Value> = infos
         .iter()
         .flat_map(|i| i["gains_changes"].as_array().unwrap())
@@ -379,13 +349,16 @@ fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace(
     let other = servo_tests::axis("rec-rot-replay");
     let replayed = record_trace(&other);
     for p in &parts {
-        let (code, out, err) = recorder(&[
-            "--axis",
-            &other,
-            "replay",
-            p.to_str().unwrap(),
-            "--lockstep",
-        ]);
+        let (code, out, err) = exec(
+            "recorder",
+            &[
+                "--axis",
+                &other,
+                "replay",
+                p.to_str().unwrap(),
+                "--lockstep",
+            ],
+        );
         assert_eq!(code, Some(0), "{err}");
         assert!(out.contains(&format!("replayed on axis {other}")), "{out}");
     }
@@ -397,18 +370,10 @@ fn rotated_realtime_recording_replays_in_lockstep_to_exactly_the_recorded_trace(
 fn garbage_input_gets_a_one_line_error_and_a_non_zero_exit() {
     let axis = axis("rec-garbage");
     let dir = scratch(&axis);
-    let mut noise = Vec::new();
-    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
-    for _ in 0..4096 {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        noise.push(x as u8);
-    }
     let cases: Vec<(&str, Vec<u8>)> = vec![
         ("empty", Vec::new()),
         ("text", b"hello, this is not a recording\n".to_vec()),
-        ("noise", noise),
+        ("noise", noise()),
     ];
     let missing = dir.join("does-not-exist.mcap");
     let mut paths = vec![missing.clone()];
@@ -424,22 +389,25 @@ fn garbage_input_gets_a_one_line_error_and_a_non_zero_exit() {
             vec!["--axis", &axis, "replay", p, "--lockstep"],
             vec!["recover", p, out.to_str().unwrap()],
         ] {
-            let (code, _, err) = recorder(&args);
+            let (code, _, err) = exec("recorder", &args);
             assert_eq!(code, Some(1), "recorder {args:?}: {err}");
             assert_eq!(err.trim().lines().count(), 1, "recorder {args:?}: {err}");
             assert!(err.starts_with("recorder: "), "{err}");
         }
     }
     // MCAP magic and then garbage: tests/tests/recording_damage.rs.
-    let (code, _, err) = recorder(&[
-        "--axis",
-        &axis,
-        "record",
-        "--out",
-        "x.mcap",
-        "--max-size",
-        "lots",
-    ]);
+    let (code, _, err) = exec(
+        "recorder",
+        &[
+            "--axis",
+            &axis,
+            "record",
+            "--out",
+            "x.mcap",
+            "--max-size",
+            "lots",
+        ],
+    );
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("expected a positive number of bytes"), "{err}");
 }

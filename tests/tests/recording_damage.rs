@@ -10,24 +10,6 @@ use std::time::{Duration, Instant};
 
 use servo_tests::*;
 
-/// `BIN args..`: (exit code, stdout, stderr).
-fn exec(bin_name: &str, args: &[&str]) -> (Option<i32>, String, String) {
-    let out = run(bin_name, args);
-    (
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn info_json(file: &Path, extra: &[&str]) -> serde_json::Value {
-    let mut args = vec!["info", file.to_str().unwrap(), "--json"];
-    args.extend_from_slice(extra);
-    let (code, out, err) = exec("recorder", &args);
-    assert_eq!(code, Some(0), "info {}: {err}", file.display());
-    serde_json::from_str(out.trim()).expect("info JSON")
-}
-
 /// The one line a refused command printed.
 fn one_line(err: &str, prefix: &str) -> String {
     let lines: Vec<&str> = err.trim().lines().collect();
@@ -64,21 +46,6 @@ fn python_count(file: &Path) -> serde_json::Value {
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).expect("the Python reader's JSON")
-}
-
-/// Messages on the channel whose topic ends with `/stream`.
-fn channel_count(info: &serde_json::Value, stream: &str) -> u64 {
-    info["channels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| {
-            c["topic"]
-                .as_str()
-                .unwrap()
-                .ends_with(&format!("/{stream}"))
-        })
-        .map_or(0, |c| c["messages"].as_u64().unwrap())
 }
 
 #[test]
@@ -217,16 +184,8 @@ fn a_chunk_damaged_in_the_middle_is_named_and_skipped_only_when_asked_and_recove
 fn garbage_after_the_mcap_magic_is_not_a_recording_in_one_line_and_recover_writes_nothing() {
     let dir = scratch(&axis("dmg-garbage"));
     let magic = b"\x89MCAP0\r\n".to_vec();
-    let mut noise = Vec::new();
-    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
-    for _ in 0..4096 {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        noise.push(x as u8);
-    }
     for (name, data) in [
-        ("magic-noise.mcap", [magic.clone(), noise].concat()),
+        ("magic-noise.mcap", [magic.clone(), noise()].concat()),
         (
             "magic-huge-record.mcap",
             [magic.clone(), vec![0x06], u64::MAX.to_le_bytes().to_vec()].concat(),
