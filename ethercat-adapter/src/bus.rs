@@ -92,9 +92,12 @@ pub struct SubDeviceInfo {
     pub identity: (u32, u32, u32, u32),
     /// Whether it has a distributed clock.
     pub dc: bool,
-    /// PDO assignment read back by SDO: (0x1C12 or 0x1C13, [(PDO, [mapping entries])]).
-    pub pdos: Vec<(u16, Vec<(u16, Vec<u32>)>)>,
+    /// PDO assignment read back by SDO: (0x1C12 or 0x1C13, its PDOs).
+    pub pdos: Vec<(u16, PdoList)>,
 }
+
+/// The PDOs assigned to one of 0x1C12, 0x1C13: [(PDO, [mapping entries])].
+pub type PdoList = Vec<(u16, Vec<u32>)>;
 
 /// The bus in PreOp, after the scan.
 pub struct Bus {
@@ -148,7 +151,7 @@ impl Bus {
         let group = io
             .block_on(md.init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercrab::std::ethercat_now))
             .map_err(|e| ethercat_error(&format!("{interface}: scan"), e))?;
-        if group.len() == 0 {
+        if group.is_empty() {
             return Err(format!(
                 "{interface}: no EtherCAT SubDevice answered (check the cable and the interface)"
             ));
