@@ -59,6 +59,11 @@ pub struct EthercatDrive<E: FnMut(DriveEvent)> {
     /// Cycles the loop has been asking for the drive, and whether it was in Fault then.
     enabled_cycles: u64,
     fault_at_enable: bool,
+    /// A fault came while the loop drove the drive: its error code, reported on every sample
+    /// and not reset until the loop's command goes safe (the loop faults on it, the operator
+    /// resets the loop). Without the latch the fault reset would follow at once, and a loop
+    /// that missed those few samples (a host stall) would drive on never knowing.
+    latched_fault: Option<u16>,
     force_n: f64,
     last_cw: u16,
     inputs: Inputs,
@@ -101,6 +106,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             want_enabled: false,
             enabled_cycles: 0,
             fault_at_enable: false,
+            latched_fault: None,
             force_n: 0.0,
             last_cw: 0,
             inputs: Inputs::default(),
@@ -133,7 +139,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
         Outputs {
             controlword: cia402::controlword(
                 self.state,
-                self.want_enabled,
+                self.want_enabled && self.latched_fault.is_none(),
                 self.safe,
                 self.last_cw,
             ),
@@ -160,6 +166,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             self.enabled_cycles += 1;
         } else {
             self.enabled_cycles = 0;
+            self.latched_fault = None;
         }
         let out = self.outputs();
         let layout = self.layout;
@@ -189,10 +196,12 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
                     self.state = state;
                 }
                 self.position_m = self.scaling.position_m(inputs.position);
-                self.status = if self.reports_fault(state) {
-                    SampleStatus::drive_fault(inputs.error_code)
-                } else {
-                    SampleStatus::default()
+                if self.latched_fault.is_none() && self.reports_fault(state) {
+                    self.latched_fault = Some(inputs.error_code);
+                }
+                self.status = match self.latched_fault {
+                    Some(code) => SampleStatus::drive_fault(code),
+                    None => SampleStatus::default(),
                 };
             }
             bad => {

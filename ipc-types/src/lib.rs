@@ -584,7 +584,7 @@ pub struct GainsRequest {
     /// Rollback: the version to go back to; history: the entry's index.
     pub version: u64,
     /// Who asks (for the history), NUL-padded.
-    pub tool: [u8; 32],
+    pub tool: [u8; 48],
 }
 
 /// Flags of a [`GainsRequest`].
@@ -608,7 +608,7 @@ impl GainsRequest {
             lease_ms: 0,
             cost: f64::NAN,
             version: 0,
-            tool: [0; 32],
+            tool: [0; 48],
         }
     }
 
@@ -677,7 +677,7 @@ pub struct GainsRecord {
     /// Zero.
     pub reserved: u32,
     /// Who committed them, NUL-padded.
-    pub tool: [u8; 32],
+    pub tool: [u8; 48],
 }
 
 /// The daemon's answer to a [`GainsRequest`]: the gains in force after it.

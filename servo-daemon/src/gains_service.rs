@@ -300,7 +300,7 @@ impl GainsService {
             seq,
             gains,
             target.cost_m2,
-            format!("{tool}: rollback to v{}", target.version),
+            format!("{tool} to v{}", target.version),
             target.past_limit,
         )
     }
@@ -384,7 +384,7 @@ fn record(e: &GainsEntry) -> GainsRecord {
         unix_time_ns: e.unix_time_ns,
         past_limit: e.past_limit as u32,
         reserved: 0,
-        tool: [0; 32],
+        tool: [0; 48],
     };
     put_str(&mut r.tool, &e.tool);
     r

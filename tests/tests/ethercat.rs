@@ -433,6 +433,11 @@ fn ethercat_drive_fault_faults_the_loop_with_its_error_code() {
         "Operation Enabled → Fault (error code 0x7500)",
         Duration::from_secs(2),
     );
+    // The fault stays until the loop is reset: the adapter does not reset the drive while
+    // the loop still drives it (a loop that missed the flagged samples would drive on).
+    std::thread::sleep(Duration::from_millis(200));
+    let log = stack.adapter.log_text();
+    assert!(!log.contains("drive: Fault →"), "the drive was reset behind the loop: {log}");
     // Reset and enable: the adapter resets the drive's fault and walks it back.
     drive.inject("");
     command_ok(&axis, &["reset"]);

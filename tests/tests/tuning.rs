@@ -68,7 +68,15 @@ fn tune_over_ipc_in_lockstep_reaches_the_least_cost_from_each_start_of_fig5_and_
     for start in ["20,0.015", "140,0.015", "20,0.002", "140,0.002", "40,0.02"] {
         let live = json(
             &axis,
-            &["tune", "--from", start, "--iterations", "40", "--reset-law"],
+            &[
+                "tune",
+                "--from",
+                start,
+                "--iterations",
+                "40",
+                "--reset-law",
+                "--commit",
+            ],
         );
         let sim = json(
             &axis,
@@ -116,10 +124,12 @@ fn tune_over_ipc_in_lockstep_reaches_the_least_cost_from_each_start_of_fig5_and_
             .map(|r| r["version"].as_u64().unwrap())
             .collect();
         assert!(versions.windows(2).all(|w| w[1] > w[0]), "{versions:?}");
-        // The best gains are left in force.
+        // The best gains are committed: in force, and no trial.
         let g = json(&axis, &["gains", "get"]);
         assert_eq!(g["kappa"], live["best"]["kappa"]);
         assert_eq!(g["eps"], live["best"]["eps"]);
+        assert_eq!(g["trial"], false);
+        assert_eq!(g["version"], g["committed_version"]);
     }
     let st = status(&axis, Duration::from_secs(5));
     assert_eq!(st["state"], "enabled", "{st}");
@@ -224,6 +234,18 @@ fn a_stall_injected_in_a_realtime_session_repeats_its_experiment_and_offline_giv
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     let live: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    // Without --commit the session's trials end: the committed (configured) gains are back,
+    // and the best is offered for `gains commit`.
+    let (ok, text) = tuner(&axis, &["gains", "get", "--json"]);
+    assert!(ok, "{text}");
+    let g: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!((g["kappa"].as_f64(), g["trial"].as_bool()), (Some(40.0), Some(false)), "{g}");
+    let msg = command_ok(&axis, &["gains", "commit"]);
+    assert!(
+        msg.contains(&format!("kappa {}", live["best"]["kappa"].as_f64().unwrap())),
+        "{msg} / {}",
+        live["best"]
+    );
     // The injected stall's experiment (and any the VM's stalls disturbed) was run again.
     assert!(
         stderr.contains("tuner-client: repeating the experiment: "),

@@ -1,6 +1,8 @@
 //! The daemon's status, as a table for the operator or one JSON object.
 
-use ipc_types::{ClockKind, DurationStats, FaultCause, ServoState, StatusSample, get_str};
+use ipc_types::{
+    ClockKind, DurationStats, FaultCause, RevertCause, ServoState, StatusSample, get_str,
+};
 
 /// Prints `s` as text or JSON.
 pub fn print(axis: &str, s: &StatusSample, json: bool) {
@@ -32,6 +34,11 @@ fn to_json(axis: &str, s: &StatusSample) -> serde_json::Value {
         "realtime_ok": s.realtime_ok == 1,
         "gains_version": s.gains_version,
         "gains_past_limit": s.gains_past_limit == 1,
+        "gains_trial": s.gains_trial == 1,
+        "committed_version": s.committed_version,
+        "reverts": s.reverts,
+        "last_revert": RevertCause::name_of(s.last_revert),
+        "revert_cycle": s.revert_cycle,
         "fault_active": s.fault_active == 1,
         "last_fault": FaultCause::name_of(s.last_fault),
         "fault_cycle": s.fault_cycle,
@@ -119,6 +126,20 @@ fn print_text(axis: &str, s: &StatusSample) {
             ""
         }
     );
+    if s.gains_trial == 1 {
+        println!(
+            "gains on trial: back to the committed v{} when the lease ends",
+            s.committed_version
+        );
+    }
+    if s.reverts > 0 {
+        println!(
+            "trials withdrawn {}, the last at cycle {}: {}",
+            s.reverts,
+            s.revert_cycle,
+            RevertCause::name_of(s.last_revert)
+        );
+    }
     if s.last_fault != 0 {
         println!(
             "fault: {}{}",
