@@ -8,6 +8,7 @@ mod error;
 
 pub mod any_law;
 pub mod fractional;
+pub mod ident;
 pub mod ismc;
 pub mod law;
 pub mod lti;

@@ -7,7 +7,7 @@
 mod seed000;
 mod seed002;
 
-pub use seed000::{StageModelFile, StateSpaceData, seed000};
+pub use seed000::{SEED000_JSON, StageModelFile, StateSpaceData, seed000};
 pub use seed002::{Fig4, SEED002_JSON, Seed002, StepDisturbance, seed002};
 
 crate::error::message_error!(
