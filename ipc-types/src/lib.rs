@@ -18,7 +18,7 @@ pub use wire_enum::UnknownValue;
 pub use services::{AxisPorts, IpcError, Topic};
 
 /// Version of the wire protocol: bumped whenever a message or a service's meaning changes.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// Longest axis name, bytes.
 pub const MAX_AXIS_LEN: usize = 32;
@@ -168,6 +168,9 @@ pub mod trace_flags {
     /// read. The law was stepped on the position interpolated to it; no command went out
     /// (the plant held the last one).
     pub const MISSED: u32 = 16;
+    /// An identification excitation is added to the command this cycle
+    /// ([`TraceSample::u_exc_n`](super::TraceSample)). A high bit, clear of the others.
+    pub const EXCITING: u32 = 1 << 8;
 }
 
 /// Every signal of one cycle of the loop, published by the daemon each cycle.
@@ -212,6 +215,9 @@ pub struct TraceSample {
     /// From the sample's latch to the command being written, ns: the delay d_k the plant
     /// side feels the command with (saturating; 0 when no command went out).
     pub command_delay_ns: u32,
+    /// The identification excitation in the command, N (0 when none runs): `u_n` is the
+    /// law's u_ff + u_fb + u_sw plus this.
+    pub u_exc_n: f64,
 }
 
 impl TraceSample {
@@ -446,6 +452,9 @@ wire_enum! {
         Shutdown = 5 => "shutdown",
         /// Run the named scan of the daemon's config, forth and back from the setpoint.
         Scan = 6 => "scan",
+        /// Add the multisine of [`ControlRequest::excitation`] to the command (Enabled, at
+        /// rest, within the config's `[excitation]` envelope).
+        Identify = 16 => "identify",
     }
 }
 
@@ -465,6 +474,28 @@ pub struct ControlRequest {
     pub target_m: f64,
     /// Name of the move profile (empty: the daemon's default), NUL-padded.
     pub profile: [u8; 32],
+    /// For [`RequestKind::Identify`]: the excitation (zero otherwise).
+    pub excitation: ExcitationRequest,
+}
+
+/// The multisine an identification asks for (`control::ident::MultisineSpec` on the wire):
+/// a flat spectrum on the DFT lines of `period_samples` between the two frequencies, random
+/// phases from `seed`, `peak_n` the largest force, `periods` periods.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ExcitationRequest {
+    /// Lowest frequency, Hz.
+    pub f_lo_hz: f64,
+    /// Highest frequency, Hz.
+    pub f_hi_hz: f64,
+    /// Peak force, N.
+    pub peak_n: f64,
+    /// Seed of the phases.
+    pub seed: u64,
+    /// Samples per period.
+    pub period_samples: u32,
+    /// Periods to play.
+    pub periods: u32,
 }
 
 impl ControlRequest {
@@ -477,6 +508,7 @@ impl ControlRequest {
             kind: kind as u32,
             target_m: 0.0,
             profile: [0; 32],
+            excitation: ExcitationRequest::default(),
         }
     }
 }
@@ -639,6 +671,6 @@ mod tests {
     fn messages_are_fixed_size_and_padding_free() {
         assert_eq!(std::mem::size_of::<EncoderSample>(), 40);
         assert_eq!(std::mem::size_of::<ActuatorCommand>(), 32);
-        assert_eq!(std::mem::size_of::<TraceSample>(), 128);
+        assert_eq!(std::mem::size_of::<TraceSample>(), 136);
     }
 }

@@ -42,6 +42,58 @@ pub struct PlantSection {
     /// Sample rate, Hz: the seed-002 plant is discretised at it (10 kHz by default); the
     /// seed-000 plant is sampled at its file's rate, which this must match if given.
     pub rate_hz: Option<f64>,
+    /// Seed 000 only: a stage the model file does not describe. Each key given replaces that
+    /// parameter of the file's plant structure (`plant.params`), and the plant is rebuilt from
+    /// them by the file's own discretisation (`control::ident::StageParams`); a delay of whole
+    /// samples is `stage.extra_delay`.
+    pub perturb: Option<PerturbSection>,
+}
+
+/// The seed-000 plant's physical parameters to replace (absolute values).
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerturbSection {
+    /// Rigid-body mass, kg.
+    pub mass_kg: Option<f64>,
+    /// First resonance, Hz.
+    pub f1_hz: Option<f64>,
+    /// Its damping ratio.
+    pub z1: Option<f64>,
+    /// Second resonance, Hz.
+    pub f2_hz: Option<f64>,
+    /// Its damping ratio.
+    pub z2: Option<f64>,
+    /// Anti-resonance, Hz.
+    pub fa_hz: Option<f64>,
+    /// Its damping ratio.
+    pub za: Option<f64>,
+    /// All-pass corners (the delay of the actuator and sensor chain), Hz.
+    pub fd1_hz: Option<f64>,
+    /// The second corner, Hz.
+    pub fd2_hz: Option<f64>,
+}
+
+impl PerturbSection {
+    /// `base` with every key given replaced.
+    pub fn apply(&self, base: control::ident::StageParams) -> control::ident::StageParams {
+        let mut p = base;
+        for (field, v) in [
+            (&mut p.mass_kg, self.mass_kg),
+            (&mut p.f1_hz, self.f1_hz),
+            (&mut p.z1, self.z1),
+            (&mut p.f2_hz, self.f2_hz),
+            (&mut p.z2, self.z2),
+            (&mut p.fa_hz, self.fa_hz),
+            (&mut p.za, self.za),
+            (&mut p.fd1_hz, self.fd1_hz),
+            (&mut p.fd2_hz, self.fd2_hz),
+        ] {
+            if let Some(v) = v {
+                *field = v;
+            }
+        }
+        p
+    }
 }
 
 /// A step signal.
@@ -179,6 +231,8 @@ pub struct Config {
     pub file: FileConfig,
     /// The model file's text (shipped or read from disk).
     pub model_json: Option<String>,
+    /// A perturbed seed-000 plant (`[plant.perturb]`), checked.
+    pub perturbed: Option<control::ident::StageParams>,
 }
 
 /// Reads and checks a config file.
@@ -208,6 +262,36 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
                 "plant.model",
                 format!("unknown model {other:?}; expected \"seed000\" or \"seed002\""),
             ));
+        }
+    };
+    let perturbed = match (&file.plant.perturb, file.plant.model.as_str()) {
+        (None, _) => None,
+        (Some(_), "seed002") => {
+            return Err(bad(
+                "plant.perturb",
+                "only the seed-000 plant has these parameters".into(),
+            ));
+        }
+        (Some(pert), _) => {
+            let text = model_json
+                .as_deref()
+                .unwrap_or(control::models::SEED000_JSON);
+            let base = control::ident::StageParams::from_model_json(text)
+                .map_err(|e| bad("plant.model_file", e.to_string()))?;
+            if base.delay_samples != 0 {
+                return Err(bad(
+                    "plant.perturb",
+                    "the model file's plant has a whole-sample delay; give it as stage.extra_delay"
+                        .into(),
+                ));
+            }
+            let p = pert.apply(base);
+            let period = control::models::StageModelFile::from_json(text)
+                .map_err(|e| bad("plant.model_file", e.to_string()))?
+                .period_s();
+            p.check(period)
+                .map_err(|e| bad("plant.perturb", e.to_string()))?;
+            Some(p)
         }
     };
     if let Some(r) = file.plant.rate_hz {
@@ -279,9 +363,79 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
             ));
         }
     }
-    Ok(Config { file, model_json })
+    Ok(Config {
+        file,
+        model_json,
+        perturbed,
+    })
 }
 /// One line from a TOML error: file, line, the line's text and the reason.
 fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> String {
     servo_rt::config_error::located_error(file, text, e.span().map(|s| s.start), e.message())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load_text(name: &str, text: &str) -> Result<Config, ConfigError> {
+        let dir = std::env::temp_dir().join(format!("plant-cfg-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("plant.toml");
+        std::fs::write(&path, text).expect("write");
+        load(&path)
+    }
+
+    #[test]
+    fn perturbed_stage_replaces_only_the_keys_given() {
+        let c = load_text(
+            "ok",
+            "axis = \"p-x\"\n[plant]\nmodel = \"seed000\"\n[plant.perturb]\nmass_kg = 157.4625\nf1_hz = 166.5\n",
+        )
+        .expect("valid");
+        let p = c.perturbed.expect("perturbed");
+        let base = control::ident::StageParams::seed000();
+        assert_eq!(p.mass_kg, 157.4625);
+        assert_eq!(p.f1_hz, 166.5);
+        assert_eq!(p.f2_hz, base.f2_hz);
+        assert_eq!(p.z1, base.z1);
+    }
+
+    #[test]
+    fn perturbed_stage_out_of_range_is_refused_with_the_key() {
+        for (name, body) in [
+            ("zeta", "z1 = 1.5"),
+            ("mass", "mass_kg = -3.0"),
+            ("nyquist", "f2_hz = 2600.0"),
+            ("unknown", "mass = 150.0"),
+        ] {
+            let e = load_text(
+                name,
+                &format!("axis = \"p-x\"\n[plant]\nmodel = \"seed000\"\n[plant.perturb]\n{body}\n"),
+            )
+            .expect_err(name);
+            assert!(
+                e.0.contains("perturb") || e.0.contains("mass"),
+                "{name}: {}",
+                e.0
+            );
+        }
+        let e = load_text(
+            "seed002",
+            "axis = \"p-x\"\n[plant]\nmodel = \"seed002\"\n[plant.perturb]\nmass_kg = 2.0\n",
+        )
+        .expect_err("seed002");
+        assert!(e.0.contains("plant.perturb"), "{}", e.0);
+    }
+
+    #[test]
+    fn shipped_perturbed_config_is_the_seed000_stage_mass_up_15_and_f1_down_10_percent() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../deploy/config/wafer-perturbed.plant.toml");
+        let p = load(&path).expect("valid").perturbed.expect("perturbed");
+        let base = control::ident::StageParams::seed000();
+        assert!((p.mass_kg / base.mass_kg - 1.15).abs() < 1e-12);
+        assert!((p.f1_hz / base.f1_hz - 0.9).abs() < 1e-12);
+        assert_eq!(p.f2_hz, base.f2_hz);
+    }
 }

@@ -99,10 +99,16 @@ impl EmulatedStage {
                         .map_err(|e| format!("plant.model_file: {e}"))?,
                     None => control::models::seed000(),
                 };
-                let plant = model
-                    .delayed_plant()
-                    .map_err(|e| format!("plant.model_file: {e}"))?;
                 let period = model.period_s();
+                let plant = match &config.perturbed {
+                    // The perturbed stage by the file's own discretisation.
+                    Some(p) => control::lti::FixedSs::<8>::try_from(&p.plant(period))
+                        .and_then(DelayedInputPlant::new)
+                        .map_err(|e| format!("plant.perturb: {e}"))?,
+                    None => model
+                        .delayed_plant()
+                        .map_err(|e| format!("plant.model_file: {e}"))?,
+                };
                 if let Some(r) = config.file.plant.rate_hz {
                     if (r * period - 1.0).abs() > 1e-9 {
                         return Err(format!(

@@ -40,6 +40,7 @@ fn trace(k: u64) -> TraceSample {
         flags: 1,
         wake_ns: 0,
         command_delay_ns: 0,
+        u_exc_n: 0.0,
     }
 }
 

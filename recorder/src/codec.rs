@@ -176,6 +176,7 @@ json_struct!(TraceSample {
     flags,
     wake_ns,
     command_delay_ns,
+    u_exc_n,
 });
 json_struct!(GainsReply {
     cycle,
@@ -496,6 +497,7 @@ mod tests {
             flags: 9,
             wake_ns: 0,
             command_delay_ns: 0,
+            u_exc_n: -1.0 / 3.0,
         }
     }
 
@@ -510,7 +512,7 @@ mod tests {
         let bits = |s: &TraceSample| {
             [
                 s.r_m, s.v_mps, s.a_mps2, s.y_m, s.e_m, s.sliding, s.u_ff_n, s.u_fb_n, s.u_sw_n,
-                s.u_n,
+                s.u_n, s.u_exc_n,
             ]
             .map(f64::to_bits)
         };

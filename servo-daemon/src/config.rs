@@ -52,6 +52,10 @@ pub struct FileConfig {
     /// as seed 002's Fig. 6a.
     #[serde(default)]
     pub scans: BTreeMap<String, ScanSpec>,
+    /// The envelope of identification excitations (`tuner-client identify`); none allowed
+    /// without it.
+    #[serde(default)]
+    pub excitation: crate::excitation::ExcitationSection,
 }
 
 fn default_rate() -> f64 {
@@ -626,6 +630,9 @@ pub fn parse(text: &str, shown: &str, dir: &Path) -> Result<Config, ConfigError>
     if file.setpoint.stream_max_age_us == 0 {
         return Err(bad("setpoint.stream_max_age_us", "must be > 0".into()));
     }
+    file.excitation
+        .check(l.command_n)
+        .map_err(|(key, why)| bad(key, why))?;
     let mut profiles = BTreeMap::new();
     for (name, p) in &file.profiles {
         if name.is_empty() || name.len() > 31 {

@@ -43,6 +43,8 @@ pub struct Identity {
     pub scans: BTreeMap<String, ScanProfile>,
     /// Where live gains must stay.
     pub envelope: GainEnvelope,
+    /// Where identification excitations must stay.
+    pub excitation: crate::excitation::ExcitationSection,
 }
 
 /// The request-response ports of the control plane.
@@ -334,6 +336,13 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
             };
             LoopRequest::Scan(*scan)
         }
+        RequestKind::Identify => match excite_request(req, shared, id) {
+            Ok(r) => r,
+            Err(why) => {
+                warn!("identification {why}");
+                return reply(shared, false, u64::MAX, &why);
+            }
+        },
     };
     let (ack, cycle) = match submit(shared, seq, loop_req) {
         Ok(r) => (r.ack, r.cycle),
@@ -357,6 +366,26 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
                 scan.total_s()
             ),
         ),
+        (
+            Ack::Done,
+            LoopRequest::Excite {
+                period_samples,
+                periods,
+            },
+        ) => (
+            true,
+            format!(
+                "excitation of {periods} periods of {period_samples} samples started at cycle {cycle}"
+            ),
+        ),
+        (Ack::MoveRefused, LoopRequest::Excite { .. }) => (
+            false,
+            "refused: the period does not fit the loop's excitation table".into(),
+        ),
+        (Ack::Busy, LoopRequest::Excite { .. }) => (
+            false,
+            "refused: the axis is not at rest (a move, scan or excitation is in progress)".into(),
+        ),
         (Ack::MoveRefused, LoopRequest::Scan(_)) => (
             false,
             "refused: the scan from the current setpoint would pass the position limit".into(),
@@ -374,7 +403,10 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
             false,
             "refused: the profile cannot reach the target from the current setpoint".into(),
         ),
-        (Ack::Busy, _) => (false, "refused: a move is in progress".into()),
+        (Ack::Busy, _) => (
+            false,
+            "refused: a move, scan or excitation is in progress".into(),
+        ),
         (Ack::NotFaulted, _) => (false, "refused: not faulted".into()),
         (Ack::NoGains, _) | (Ack::Done, LoopRequest::SetGains(_) | LoopRequest::GetGains) => {
             (false, "gains go through the gains service".into())
@@ -383,12 +415,44 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
     if ok {
         info!("{msg}");
     }
-    let start = if matches!(loop_req, LoopRequest::Move { .. } | LoopRequest::Scan(_)) && ok {
+    let start = if matches!(
+        loop_req,
+        LoopRequest::Move { .. } | LoopRequest::Scan(_) | LoopRequest::Excite { .. }
+    ) && ok
+    {
         cycle
     } else {
         u64::MAX
     };
     reply(shared, ok, start, &msg)
+}
+
+/// An identification request checked against the envelope, its period written into the
+/// loop's table (off the loop's thread: building the multisine allocates).
+fn excite_request(
+    req: &ControlRequest,
+    shared: &Shared,
+    id: &Identity,
+) -> Result<LoopRequest, String> {
+    if loop_state(shared) != ServoState::Enabled {
+        return Err("refused: not enabled".into());
+    }
+    let ms = id.excitation.build(&req.excitation, 1.0 / id.rate_hz)?;
+    shared.excitation.write(ms.table())?;
+    info!(
+        "identification: {} lines {}-{} Hz, peak {} N, crest factor {:.2}, {} periods of {} samples",
+        ms.lines().len(),
+        req.excitation.f_lo_hz,
+        req.excitation.f_hi_hz,
+        req.excitation.peak_n,
+        ms.crest_factor(),
+        req.excitation.periods,
+        req.excitation.period_samples
+    );
+    Ok(LoopRequest::Excite {
+        period_samples: u64::from(req.excitation.period_samples),
+        periods: u64::from(req.excitation.periods),
+    })
 }
 
 fn status_sample(shared: &Shared, id: &Identity, allocs: u64) -> StatusSample {

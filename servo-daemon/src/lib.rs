@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod control_plane;
+pub mod excitation;
 pub mod notify;
 pub mod ports;
 pub mod servo_loop;

@@ -98,6 +98,7 @@ fn run(cli: &Cli) -> Result<(), String> {
         profiles: cfg.profiles.clone(),
         scans: cfg.scans.clone(),
         envelope: cfg.file.gain_envelope,
+        excitation: cfg.file.excitation,
     };
     control_plane::run(
         &plane.servers,
@@ -197,7 +198,8 @@ fn spawn_loop(
                 .loop_tid
                 .store(servo_rt::thread::gettid(), Ordering::Relaxed);
             let _ = tx.send(Ok(report));
-            let mut servo = Servo::new(params, law);
+            let mut servo =
+                Servo::new(params, law).with_excitation_table(Arc::clone(&shared.excitation));
             servo_loop::run(&ports, clock, &mut servo, &shared);
             servo_rt::alloc::count_this_thread(false);
         })

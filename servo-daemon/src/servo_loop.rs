@@ -24,6 +24,7 @@ use ipc_types::{
     command_flags, encoder_flags, services::newest, trace_flags,
 };
 
+use crate::excitation::{ExcitationTable, Playing};
 use crate::ports::LoopPorts;
 use crate::shared::{Ack, GainsInForce, LoopReply, LoopRequest, Shared, Telemetry, store_f64};
 
@@ -164,6 +165,10 @@ pub struct Servo {
     /// The trace records of the cycles the last catch-up stepped through, oldest first
     /// (sized for the longest gap, so the loop does not allocate).
     missed: Vec<TraceSample>,
+    /// The identification excitation's period (written by the control plane).
+    excitation_table: std::sync::Arc<ExcitationTable>,
+    /// The excitation being played, if any.
+    playing: Option<Playing>,
 }
 
 /// One cycle's result.
@@ -252,6 +257,34 @@ impl Servo {
             gains_version: 0,
             gains_cycle: 0,
             missed: Vec::with_capacity(p.max_bad_cycles as usize + 1),
+            excitation_table: std::sync::Arc::new(ExcitationTable::new(0)),
+            playing: None,
+        }
+    }
+
+    /// The servo reading identification excitations from `table` (the one the control plane
+    /// writes: [`Shared::excitation`]); without it every excitation is refused.
+    pub fn with_excitation_table(mut self, table: std::sync::Arc<ExcitationTable>) -> Self {
+        self.excitation_table = table;
+        self
+    }
+
+    /// The excitation force of `cycle`, if one covers it.
+    #[inline]
+    fn excitation_at(&self, cycle: u64) -> Option<f64> {
+        self.playing
+            .and_then(|p| p.index(cycle))
+            .map(|i| self.excitation_table.get(i))
+    }
+
+    /// Whether an excitation covers `cycle`.
+    pub fn exciting(&self, cycle: u64) -> bool {
+        self.excitation_at(cycle).is_some()
+    }
+
+    fn stop_excitation(&mut self) {
+        if self.playing.take().is_some() {
+            self.excitation_table.set_busy(false);
         }
     }
 
@@ -295,6 +328,7 @@ impl Servo {
         self.fault = cause;
         self.fault_cycle = cycle;
         self.profile = None;
+        self.stop_excitation();
     }
 
     fn setpoint(&self, cycle: u64) -> Setpoint {
@@ -339,15 +373,38 @@ impl Servo {
                 _ => {
                     self.state = ServoState::Disabled;
                     self.profile = None;
+                    self.stop_excitation();
                     Ack::Done
                 }
             },
+            LoopRequest::Excite { .. } if self.state != ServoState::Enabled => Ack::NotEnabled,
+            LoopRequest::Excite { .. } if self.profile_active(cycle) || self.exciting(cycle) => {
+                Ack::Busy
+            }
+            LoopRequest::Excite {
+                period_samples,
+                periods,
+            } => {
+                if period_samples == 0 || period_samples as usize > self.excitation_table.capacity()
+                {
+                    return Ack::MoveRefused;
+                }
+                self.playing = Some(Playing {
+                    start_cycle: cycle,
+                    period: period_samples,
+                    end_cycle: cycle + period_samples * periods,
+                });
+                self.excitation_table.set_busy(true);
+                Ack::Done
+            }
             LoopRequest::Move { .. } | LoopRequest::Scan(_)
                 if self.state != ServoState::Enabled =>
             {
                 Ack::NotEnabled
             }
-            LoopRequest::Move { .. } | LoopRequest::Scan(_) if self.profile_active(cycle) => {
+            LoopRequest::Move { .. } | LoopRequest::Scan(_)
+                if self.profile_active(cycle) || self.exciting(cycle) =>
+            {
                 Ack::Busy
             }
             LoopRequest::Move { target_m, limits } => {
@@ -405,7 +462,11 @@ impl Servo {
         let (sp, mut flags) = self.reference(r.cycle, now_ns, stream, verdict);
         let (out, u, cmd_flags, law_flags) = self.update(&r, &sp, verdict);
         flags |= law_flags;
-        (Some(self.write(&r, &sp, &out, u, cmd_flags, flags)), ack)
+        let out = Some(self.write(&r, &sp, &out, u, cmd_flags, flags));
+        if self.playing.is_some_and(|p| r.cycle + 1 >= p.end_cycle) {
+            self.stop_excitation();
+        }
+        (out, ack)
     }
 
     /// Read: checks the sample against the expected cycle, its age and its value.
@@ -545,11 +606,17 @@ impl Servo {
                 self.catch_up(r);
                 out = self.law.step(sp, r.y);
                 self.last_y = r.y;
-                match self.limit_passed(&out, r.y) {
+                // The excitation is added at the plant input, outside the law: the command
+                // (and its limit) is the sum.
+                let command = LawOutput {
+                    u_n: out.u_n + self.excitation_at(r.cycle).unwrap_or(0.0),
+                    ..out
+                };
+                match self.limit_passed(&command, r.y) {
                     Some(c) => self.trip(c, r.cycle),
                     None => {
-                        self.last_u = out.u_n;
-                        return (out, out.u_n, command_flags::ENABLED, 0);
+                        self.last_u = command.u_n;
+                        return (out, command.u_n, command_flags::ENABLED, 0);
                     }
                 }
             } else {
@@ -656,6 +723,8 @@ impl Servo {
         u: f64,
         flags: u32,
     ) -> TraceSample {
+        let exc = self.excitation_at(cycle);
+        let flags = flags | exc.map_or(0, |_| trace_flags::EXCITING);
         TraceSample {
             cycle,
             timestamp_ns: 0,
@@ -675,6 +744,7 @@ impl Servo {
             flags,
             wake_ns: 0,
             command_delay_ns: 0,
+            u_exc_n: exc.unwrap_or(0.0),
         }
     }
 
@@ -1058,6 +1128,64 @@ mod tests {
         assert_eq!(s.state(), ServoState::Enabled);
         assert_eq!(step(&mut s, sample(2, 3), Some(mv)).1, Some(Ack::Done));
         assert_eq!(step(&mut s, sample(3, 4), Some(mv)).1, Some(Ack::Busy));
+    }
+
+    #[test]
+    fn excitation_is_added_to_the_command_traced_apart_and_only_enabled_at_rest() {
+        let table = std::sync::Arc::new(ExcitationTable::new(8));
+        let mut s = servo().with_excitation_table(std::sync::Arc::clone(&table));
+        table.write(&[1.0, -2.0, 3.0]).expect("free");
+        let excite = LoopRequest::Excite {
+            period_samples: 3,
+            periods: 2,
+        };
+        assert_eq!(
+            step(&mut s, sample(0, 1), Some(excite)).1,
+            Some(Ack::NotEnabled)
+        );
+        assert!(!table.busy());
+        step(&mut s, sample(1, 2), Some(LoopRequest::Enable));
+        let (out, ack) = step(&mut s, sample(2, 3), Some(excite));
+        assert_eq!(ack, Some(Ack::Done));
+        assert!(table.busy(), "the control plane may not rewrite it now");
+        let mut seen = vec![out.expect("out").trace];
+        let mv = LoopRequest::Move {
+            target_m: 0.1,
+            limits: MoveLimits {
+                velocity_mps: 1.0,
+                accel_mps2: 10.0,
+                jerk_mps3: 1000.0,
+            },
+        };
+        let (out, ack) = step(&mut s, sample(3, 4), Some(mv));
+        assert_eq!(ack, Some(Ack::Busy), "no move while exciting");
+        seen.push(out.expect("out").trace);
+        for k in 4..9 {
+            seen.push(step(&mut s, sample(k, k + 1), None).0.expect("out").trace);
+        }
+        let exc: Vec<f64> = seen.iter().map(|t| t.u_exc_n).collect();
+        assert_eq!(exc, [1.0, -2.0, 3.0, 1.0, -2.0, 3.0, 0.0]);
+        for t in &seen {
+            let law = t.u_ff_n + t.u_fb_n + t.u_sw_n;
+            assert_eq!(t.u_n, law + t.u_exc_n, "cycle {}", t.cycle);
+            let flagged = t.flags & trace_flags::EXCITING != 0;
+            assert_eq!(flagged, t.cycle < 8, "cycle {}", t.cycle);
+        }
+        assert!(!table.busy(), "played out: free again");
+        // A disable ends an excitation at once.
+        table.write(&[5.0]).expect("free");
+        step(
+            &mut s,
+            sample(9, 10),
+            Some(LoopRequest::Excite {
+                period_samples: 1,
+                periods: 100,
+            }),
+        );
+        step(&mut s, sample(10, 11), Some(LoopRequest::Disable));
+        assert!(!table.busy());
+        let t = step(&mut s, sample(11, 12), None).0.expect("out").trace;
+        assert_eq!(t.u_exc_n, 0.0);
     }
 
     #[test]

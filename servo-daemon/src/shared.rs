@@ -36,6 +36,14 @@ pub enum LoopRequest {
     SetGains(IsmcGains),
     /// Only the reply: the gains in force.
     GetGains,
+    /// Play the excitation the control plane wrote into [`Shared::excitation`]: `periods`
+    /// periods of `period_samples` from this cycle (refused unless Enabled and at rest).
+    Excite {
+        /// Samples per period (at most the table's capacity, checked).
+        period_samples: u64,
+        /// Periods.
+        periods: u64,
+    },
 }
 
 /// What the loop did with a request.
@@ -268,6 +276,8 @@ pub struct Shared {
     /// The gains in force are past the κ/ε stability bound (the control plane took them
     /// with an override).
     pub gains_past_limit: AtomicBool,
+    /// The identification excitation's period, written by the control plane, read by the loop.
+    pub excitation: std::sync::Arc<crate::excitation::ExcitationTable>,
 }
 
 impl Shared {
@@ -280,6 +290,7 @@ impl Shared {
             trace: ArrayQueue::new(TRACE_QUEUE),
             stop,
             gains_past_limit: AtomicBool::new(false),
+            excitation: std::sync::Arc::new(crate::excitation::ExcitationTable::full()),
         }
     }
 }

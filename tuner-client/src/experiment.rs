@@ -382,6 +382,7 @@ mod tests {
                 flags: 0,
                 wake_ns: 0,
                 command_delay_ns: 0,
+                u_exc_n: 0.0,
             })
             .collect();
         (m, samples)

@@ -70,6 +70,25 @@ impl Axis {
         }
     }
 
+    /// Starts an identification excitation ([`RequestKind::Identify`]); the daemon's message
+    /// and the cycle it starts; `Err` with the daemon's reason if refused.
+    pub fn identify(
+        &self,
+        excitation: ipc_types::ExcitationRequest,
+        pump: &mut dyn FnMut() -> Result<(), String>,
+    ) -> Result<(String, u64), String> {
+        let mut req = ControlRequest::new(RequestKind::Identify);
+        req.timestamp_ns = servo_rt::now_ns();
+        req.excitation = excitation;
+        let r = call(&self.control, req, &self.name, pump)?;
+        let msg = reason(&r.message);
+        if r.accepted == 1 {
+            Ok((msg, r.start_cycle))
+        } else {
+            Err(msg)
+        }
+    }
+
     /// A gains request (get or set); `Err` with the daemon's reason if refused.
     pub fn gains(
         &self,

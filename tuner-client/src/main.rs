@@ -3,6 +3,7 @@
 //! machine, in simulation, or from a recording.
 
 mod experiment;
+mod identify;
 mod ipc;
 mod live;
 mod measure;
@@ -145,6 +146,40 @@ enum Command {
         #[command(flatten)]
         setup: Setup,
     },
+    /// Measure the plant's frequency response in closed loop on an Enabled axis at rest (a
+    /// multisine added to the command by the daemon), fit the seed-000 model structure to it,
+    /// and write the model file, the FRF and Bode plots into --out; or the same estimate from
+    /// a recording of one (--from), bit for bit.
+    Identify {
+        /// The band F1:F2, Hz.
+        #[arg(long, required_unless_present = "from")]
+        band: Option<String>,
+        /// Peak force of the excitation, N (the daemon's [excitation] max_peak_n bounds it).
+        #[arg(long, default_value_t = 20.0)]
+        amplitude: f64,
+        /// Periods averaged (one more is played first and left out: the transient).
+        #[arg(long, default_value_t = 64)]
+        periods: u32,
+        /// Samples per period (default: half a second of the loop's rate).
+        #[arg(long)]
+        period_samples: Option<u32>,
+        /// Seed of the multisine's phases.
+        #[arg(long, default_value_t = 16)]
+        seed: u64,
+        /// Estimate from this recording instead of exciting the axis.
+        #[arg(long, conflicts_with = "band")]
+        from: Option<PathBuf>,
+        /// The model file the loop runs: the fit starts from its plant and the written model
+        /// keeps its controller (the shipped seed-000 file if absent).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Output folder: model.json, identify.json, frf.csv, bode.png, sensitivity.png.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// As one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// The updates the live tuner computed from the experiments in a recording (the same
     /// cutting of the trace, the same model, the same tuner state from the first one on).
     Offline {
@@ -268,6 +303,39 @@ fn run(cli: &Cli) -> Result<(), String> {
             );
         }
         Command::Gains { op } => return gains(&Axis::connect(&cli.axis)?, op),
+        Command::Identify {
+            band,
+            amplitude,
+            periods,
+            period_samples,
+            seed,
+            from,
+            model,
+            out,
+            json,
+        } => {
+            let source = match model {
+                Some(p) => std::fs::read_to_string(p)
+                    .map_err(|e| format!("--model {}: {e}", p.display()))?,
+                None => control::models::SEED000_JSON.to_string(),
+            };
+            let (trace, rate_hz) = match (from, band) {
+                (Some(path), _) => identify::read_recording(path)?,
+                (None, Some(band)) => {
+                    let req = identify::Request {
+                        band_hz: identify::parse_band(band).map_err(|e| format!("--band: {e}"))?,
+                        peak_n: *amplitude,
+                        periods: *periods,
+                        period_samples: *period_samples,
+                        seed: *seed,
+                    };
+                    identify::run_live(&Axis::connect(&cli.axis)?, &req)?
+                }
+                (None, None) => return Err("identify needs --band or --from".into()),
+            };
+            let id = identify::analyse(&trace, rate_hz, &source)?;
+            return identify::report(&id, out.as_ref(), *json);
+        }
         Command::Tune {
             iterations,
             beta,

@@ -213,6 +213,7 @@ mod tests {
             },
             wake_ns: 0,
             command_delay_ns: delay_ns,
+            u_exc_n: 0.0,
         }
     }
 

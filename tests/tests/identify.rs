@@ -1,0 +1,294 @@
+//! `tuner-client identify` over IPC (issue 16): the daemon adds the multisine to its command,
+//! the tuner estimates the plant FRF in closed loop and fits the seed-000 structure. Lockstep
+//! on the shipped and on a perturbed emulated stage against the issue's tolerances; the
+//! refusals; and `identify --from` on the recording of a realtime run, bit for bit.
+
+use std::path::Path;
+use std::time::Duration;
+
+use control::ident::StageParams;
+use control::ismc::stability::kappa_over_eps_limit;
+use control::models::{SEED000_JSON, StageModelFile};
+use servo_tests::*;
+
+const T: f64 = 1.0 / 5000.0;
+const BAND: &str = "4:1500";
+
+/// The ISMC daemon of the other e2e tests, allowed a 50 N excitation.
+fn daemon_config(axis: &str, rt: &str) -> String {
+    format!(
+        "{}[excitation]\nmax_peak_n = 50.0\n",
+        ismc_daemon_config(axis, rt, 250)
+    )
+}
+
+/// The emulated wafer stage, braked while disabled, with `[plant.perturb]` keys.
+fn plant_config(axis: &str, perturb: &str, lockstep: bool) -> String {
+    let mut cfg = braked(wafer_plant_config(axis, 100, ""));
+    if !perturb.is_empty() {
+        cfg = cfg.replace(
+            "model = \"seed000\"\n",
+            &format!("model = \"seed000\"\n[plant.perturb]\n{perturb}\n"),
+        );
+    }
+    if lockstep { calm(cfg) } else { cfg }
+}
+
+fn identify(axis: &str, out: &Path, extra: &[&str]) -> (bool, String, String) {
+    let mut args = vec![
+        "--axis",
+        axis,
+        "identify",
+        "--band",
+        BAND,
+        "--amplitude",
+        "20",
+        "--periods",
+        "64",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let o = run("tuner-client", &args);
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn limit(params: &StageParams) -> f64 {
+    let text = params
+        .model_file_json(SEED000_JSON, serde_json::json!({}))
+        .unwrap();
+    kappa_over_eps_limit(
+        &StageModelFile::from_json(&text).unwrap(),
+        control::ismc::Derivative::Bdf2,
+        0.0,
+    )
+    .unwrap()
+    .unwrap()
+}
+
+/// The issue's tolerances: the measured FRF (frf.csv) within 1 dB and 5° of `truth` over the
+/// band where the coherence exceeds 0.9, the mass within 2 %, both resonances within 1 %,
+/// the κ/ε limit of the fitted model file within 5 % of the truth's.
+fn check(out: &Path, v: &serde_json::Value, truth: &StageParams, what: &str) {
+    let band = &v["coherence_above_0_9_hz"];
+    let (lo, hi) = (band[0].as_f64().unwrap(), band[1].as_f64().unwrap());
+    let csv = std::fs::read_to_string(out.join("frf.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    let f: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+    let h = truth.response(&f, T);
+    let (mut worst_db, mut worst_deg) = (0.0f64, 0.0f64);
+    for (r, h) in rows.iter().zip(&h) {
+        if r[0] < lo || r[0] > hi {
+            continue;
+        }
+        // measured / truth, as magnitude ratio and phase difference
+        let (m_abs, m_arg) = (r[1].hypot(r[2]), r[2].atan2(r[1]));
+        let mut dphi = m_arg - h.arg();
+        while dphi > std::f64::consts::PI {
+            dphi -= 2.0 * std::f64::consts::PI;
+        }
+        while dphi < -std::f64::consts::PI {
+            dphi += 2.0 * std::f64::consts::PI;
+        }
+        worst_db = worst_db.max((20.0 * (m_abs / h.norm()).log10()).abs());
+        worst_deg = worst_deg.max(dphi.to_degrees().abs());
+    }
+    let rel = |key: &str, want: f64| v[key].as_f64().unwrap() / want - 1.0;
+    let mode = |i: usize| v["modes"][i]["f_hz"].as_f64().unwrap();
+    let lim = v["kappa_over_eps_limit"]["fitted"].as_f64().unwrap();
+    eprintln!(
+        "{what}: coherence > 0.9 over {lo}-{hi} Hz: worst {worst_db:.3} dB {worst_deg:.3}°; \
+         m {} ({:+.3} %), f1 {} ({:+.3} %), f2 {} ({:+.3} %), κ/ε limit {lim:.0} (truth {:.0})",
+        v["mass_kg"],
+        100.0 * rel("mass_kg", truth.mass_kg),
+        mode(0),
+        100.0 * (mode(0) / truth.f1_hz - 1.0),
+        mode(1),
+        100.0 * (mode(1) / truth.f2_hz - 1.0),
+        limit(truth)
+    );
+    assert!(
+        lo <= 10.0 && hi >= 500.0,
+        "{what}: coherent band {lo}-{hi} Hz"
+    );
+    assert!(worst_db < 1.0, "{what}: {worst_db} dB");
+    assert!(worst_deg < 5.0, "{what}: {worst_deg}°");
+    assert!(
+        rel("mass_kg", truth.mass_kg).abs() < 0.02,
+        "{what}: mass {v}"
+    );
+    assert!((mode(0) / truth.f1_hz - 1.0).abs() < 0.01, "{what}: f1 {v}");
+    assert!((mode(1) / truth.f2_hz - 1.0).abs() < 0.01, "{what}: f2 {v}");
+    assert!((lim / limit(truth) - 1.0).abs() < 0.05, "{what}: limit {v}");
+    let model = std::fs::read_to_string(out.join("model.json")).unwrap();
+    let file = StageModelFile::from_json(&model).expect("the written model file loads");
+    assert_eq!(file.mass_kg(), v["mass_kg"].as_f64().unwrap());
+    for png in ["bode.png", "sensitivity.png"] {
+        let bytes = std::fs::read(out.join(png)).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{png}");
+    }
+}
+
+#[test]
+fn identify_in_lockstep_meets_the_tolerances_on_the_shipped_and_a_perturbed_stage() {
+    let _rt = realtime_turn();
+    let nominal = StageParams::seed000();
+    let mut perturbed = nominal;
+    perturbed.mass_kg *= 1.15;
+    perturbed.f1_hz *= 0.9;
+    let keys = format!(
+        "mass_kg = {:?}\nf1_hz = {:?}",
+        perturbed.mass_kg, perturbed.f1_hz
+    );
+    for (what, truth, perturb) in [
+        ("nominal", nominal, String::new()),
+        ("perturbed", perturbed, keys),
+    ] {
+        let axis = axis(&format!("ident-{what}"));
+        let stack = Stack::start(
+            &axis,
+            &daemon_config(&axis, ""),
+            &plant_config(&axis, &perturb, true),
+            &["--clock", "lockstep"],
+        );
+        command_ok(&axis, &["enable"]);
+        let out = stack.dir.join("identify");
+        let (ok, stdout, stderr) = identify(&axis, &out, &[]);
+        assert!(ok, "{what}: {stderr}");
+        let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+        assert_eq!(v["missed_cycles"], 0, "lockstep misses nothing");
+        check(&out, &v, &truth, what);
+        if what == "perturbed" {
+            // The shipped model is not this stage: the test could fail.
+            assert!((v["mass_kg"].as_f64().unwrap() / nominal.mass_kg - 1.0).abs() > 0.1);
+        }
+        let st = status(&axis, Duration::from_secs(5));
+        assert_eq!(st["state"], "enabled", "the axis is left as it was: {st}");
+        stack.stop(&axis);
+    }
+}
+
+#[test]
+fn identify_is_refused_with_the_reason_unless_enabled_at_rest_within_the_envelope() {
+    let _rt = realtime_turn();
+    let axis = axis("ident-refused");
+    let stack = Stack::start(
+        &axis,
+        &daemon_config(&axis, ""),
+        &plant_config(&axis, "", true),
+        &["--clock", "lockstep"],
+    );
+    let out = stack.dir.join("identify");
+    let (ok, _, err) = identify(&axis, &out, &[]);
+    assert!(!ok && err.contains("not enabled"), "{err}");
+    command_ok(&axis, &["enable"]);
+    let o = run(
+        "tuner-client",
+        &[
+            "--axis",
+            &axis,
+            "identify",
+            "--band",
+            BAND,
+            "--amplitude",
+            "60",
+            "--periods",
+            "4",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("exceeds the envelope"),
+        "{err}"
+    );
+    let o = run(
+        "tuner-client",
+        &[
+            "--axis",
+            &axis,
+            "identify",
+            "--band",
+            "4:2600",
+            "--periods",
+            "4",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("Nyquist"), "{err}");
+    let st = status(&axis, Duration::from_secs(5));
+    assert_eq!(st["state"], "enabled", "{st}");
+    stack.stop(&axis);
+}
+
+#[test]
+fn identify_from_the_recording_of_a_realtime_run_gives_the_live_result_bit_for_bit() {
+    let _rt = realtime_turn();
+    let axis = axis("ident-rt");
+    let stack = Stack::start(
+        &axis,
+        &daemon_config(&axis, RT),
+        &plant_config(&axis, "", false),
+        &[],
+    );
+    command_ok(&axis, &["enable"]);
+    // Not at rest: a slow move (2 s) is under way.
+    command_ok(&axis, &["move", "--to", "0.1", "--profile", "slow"]);
+    let o = run(
+        "tuner-client",
+        &[
+            "--axis",
+            &axis,
+            "identify",
+            "--band",
+            BAND,
+            "--periods",
+            "4",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("not at rest"), "{err}");
+    std::thread::sleep(Duration::from_secs(4));
+    let dir = &stack.dir;
+    let file = dir.join("identify.mcap");
+    let rec = start_recorder(&axis, dir, &file, &[]);
+    let out = dir.join("live");
+    let (ok, live, err) = identify(&axis, &out, &[]);
+    assert!(ok, "{err}");
+    std::thread::sleep(Duration::from_millis(300));
+    let mut rec = rec;
+    assert_eq!(
+        rec.terminate(Duration::from_secs(20)),
+        Some(0),
+        "{}",
+        rec.log_text()
+    );
+    let o = run(
+        "tuner-client",
+        &["identify", "--from", file.to_str().unwrap(), "--json"],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let offline = String::from_utf8_lossy(&o.stdout);
+    eprintln!("realtime: {live}");
+    assert_eq!(
+        offline, live,
+        "identify --from the recording must give the live result"
+    );
+    // In realtime the commands reach the stage a fraction of a period late: the fitted
+    // all-pass takes that delay, the mass (below the loop's bandwidth) is unaffected.
+    let v: serde_json::Value = serde_json::from_str(live.trim()).unwrap();
+    let m = v["mass_kg"].as_f64().unwrap();
+    assert!(
+        (m / StageParams::seed000().mass_kg - 1.0).abs() < 0.02,
+        "{v}"
+    );
+    stack.stop(&axis);
+}
