@@ -563,7 +563,7 @@ mod tests {
         let fields: Vec<&String> = v.as_object().unwrap().keys().collect();
         let schema = Stream::Trace.schema();
         let props: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
-        assert_eq!(fields.len(), 18);
+        assert_eq!(fields.len(), 19);
         let mut a = fields.clone();
         let mut b = props.clone();
         a.sort();

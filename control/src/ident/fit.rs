@@ -144,7 +144,8 @@ impl StageParams {
     /// The discrete plant as second-order sections [b0, b1, b2, a0, a1, a2], in the order and
     /// grouping of the shipped file: k·A(z)/(z − 1)², (z + 1)(z − e^{ωd2 T})/R1(z),
     /// (z + 1)²/R2(z), (z − e^{ωd1 T})/((z − e^{−ωd1 T})(z − e^{−ωd2 T})), then z⁻² or z⁻¹
-    /// sections for the delay.
+    /// sections for the delay (each two states: an odd delay carries one state cancelled at
+    /// z = 0, and a model with a delay is no longer the 8-state plant a simulation steps).
     pub fn sections(&self, period_s: f64) -> Vec<[f64; 6]> {
         let t = period_s;
         let qa = pair(self.fa_hz, self.za, t);
@@ -664,7 +665,9 @@ mod tests {
         {
             assert!((a / b - 1.0).norm() < 1e-9);
         }
-        assert_eq!(file.plant().order(), 9);
+        // A whole-sample delay is a section of its own, z/z² for one sample: two states, one of
+        // them a pole-zero cancellation at z = 0 (harmless: inside the unit circle).
+        assert_eq!(file.plant().order(), 10);
         assert_eq!(StageParams::from_model_json(&text).expect("params"), p);
     }
 }
