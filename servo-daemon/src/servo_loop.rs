@@ -1186,6 +1186,23 @@ mod tests {
         assert!(!table.busy());
         let t = step(&mut s, sample(11, 12), None).0.expect("out").trace;
         assert_eq!(t.u_exc_n, 0.0);
+        // A fault (here: the samples stop past the watchdog) ends it too.
+        step(&mut s, sample(12, 13), Some(LoopRequest::Enable));
+        step(
+            &mut s,
+            sample(13, 14),
+            Some(LoopRequest::Excite {
+                period_samples: 1,
+                periods: 1000,
+            }),
+        );
+        assert!(table.busy());
+        for _ in 0..200 {
+            step(&mut s, None, None);
+        }
+        assert_eq!(s.state(), ServoState::Faulted);
+        assert!(!table.busy(), "a fault ends the excitation");
+        assert!(!s.exciting(20));
     }
 
     #[test]

@@ -173,6 +173,10 @@ fn identify_in_lockstep_meets_the_tolerances_on_the_shipped_and_a_perturbed_stag
         }
         let st = status(&axis, Duration::from_secs(5));
         assert_eq!(st["state"], "enabled", "the axis is left as it was: {st}");
+        assert_eq!(
+            st["loop_allocations"], 0,
+            "the loop played it without allocating: {st}"
+        );
         stack.stop(&axis);
     }
 }
