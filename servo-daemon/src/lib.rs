@@ -5,6 +5,8 @@
 pub mod config;
 pub mod control_plane;
 pub mod excitation;
+pub mod gains_service;
+pub mod gains_store;
 pub mod notify;
 pub mod ports;
 pub mod servo_loop;
