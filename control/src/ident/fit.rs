@@ -610,6 +610,9 @@ impl StageParams {
         v["derived"]["m_kg"] = json!(self.mass_kg);
         v["derived"]["gamma"] = json!(1.0 / self.mass_kg);
         v["derived"]["allpass_delay_ms"] = json!(self.delay_s(t) * 1e3);
+        // The mass line between the anti-resonance and the first resonance,
+        // P ≈ (ω1/ωa)² / (m s²): the mass the stage shows there.
+        v["derived"]["hf_mass_kg"] = json!(self.mass_kg * (self.fa_hz / self.f1_hz).powi(2));
         v["identified"] = identified;
         serde_json::to_string_pretty(&v).map_err(|e| IdentError(format!("model file: {e}")))
     }
@@ -669,5 +672,15 @@ mod tests {
         // them a pole-zero cancellation at z = 0 (harmless: inside the unit circle).
         assert_eq!(file.plant().order(), 10);
         assert_eq!(StageParams::from_model_json(&text).expect("params"), p);
+        let v: Value = serde_json::from_str(&text).expect("json");
+        let hf = v["derived"]["hf_mass_kg"].as_f64().expect("hf mass");
+        assert!((hf / (p.mass_kg * (p.fa_hz / p.f1_hz).powi(2)) - 1.0).abs() < 1e-12);
+        // The shipped file's derived value is the same formula on its parameters.
+        let shipped: Value = serde_json::from_str(SEED000_JSON).expect("json");
+        let s = StageParams::seed000();
+        let want = shipped["derived"]["hf_mass_kg"]
+            .as_f64()
+            .expect("shipped hf mass");
+        assert!((s.mass_kg * (s.fa_hz / s.f1_hz).powi(2) / want - 1.0).abs() < 1e-9);
     }
 }
