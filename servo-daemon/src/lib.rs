@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod control_plane;
+pub mod excitation;
 pub mod gains_service;
 pub mod gains_store;
 pub mod notify;

@@ -116,6 +116,7 @@ fn run(cli: &Cli) -> Result<(), String> {
         profiles: cfg.profiles.clone(),
         scans: cfg.scans.clone(),
         envelope: cfg.file.gain_envelope,
+        excitation: cfg.file.excitation,
     };
     let mut gains = GainsService::new(
         cfg.file.gain_envelope,
@@ -224,7 +225,8 @@ fn spawn_loop(
                 .loop_tid
                 .store(servo_rt::thread::gettid(), Ordering::Relaxed);
             let _ = tx.send(Ok(report));
-            let mut servo = Servo::new(params, law);
+            let mut servo =
+                Servo::new(params, law).with_excitation_table(Arc::clone(&shared.excitation));
             if let Some((gains, version)) = start {
                 // The store checked them against the envelope; the law is ISMC.
                 let _ = servo.start_on(gains, version);

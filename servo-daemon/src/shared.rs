@@ -50,6 +50,14 @@ pub enum LoopRequest {
     Release,
     /// Only the reply: the gains in force.
     GetGains,
+    /// Play the excitation the control plane wrote into [`Shared::excitation`]: `periods`
+    /// periods of `period_samples` from this cycle (refused unless Enabled and at rest).
+    Excite {
+        /// Samples per period (at most the table's capacity, checked).
+        period_samples: u64,
+        /// Periods.
+        periods: u64,
+    },
 }
 
 /// What the loop did with a request.
@@ -301,6 +309,8 @@ pub struct Shared {
     pub trace: ArrayQueue<TraceSample>,
     /// Set to stop the loop (signal or shutdown request).
     pub stop: &'static AtomicBool,
+    /// The identification excitation's period, written by the control plane, read by the loop.
+    pub excitation: std::sync::Arc<crate::excitation::ExcitationTable>,
 }
 
 impl Shared {
@@ -312,6 +322,7 @@ impl Shared {
             tele: Telemetry::default(),
             trace: ArrayQueue::new(TRACE_QUEUE),
             stop,
+            excitation: std::sync::Arc::new(crate::excitation::ExcitationTable::full()),
         }
     }
 }
