@@ -91,7 +91,7 @@ pub fn run(
         if n != reverts {
             reverts = n;
             warn!(
-                "trial gains withdrawn: {}; committed v{} in force",
+                "trial gains or excitation {}; committed gains v{} in force",
                 last_withdrawal(shared),
                 shared.tele.committed_version.load(Ordering::Relaxed)
             );

@@ -317,19 +317,19 @@ fn apply(
         Ack::Done => Ok(r),
         Ack::NoTrial => Err((
             Some(r.gains),
-            format!("no trial in force: {}", last_withdrawal(shared)),
+            format!("no trial in force (the last: {})", last_withdrawal(shared)),
         )),
         _ => Err((Some(r.gains), "this law has no kappa/eps gains".into())),
     }
 }
 
-/// The last withdrawal of a trial, in words.
+/// The last withdrawal of a trial or an excitation, in words.
 pub fn last_withdrawal(shared: &Shared) -> String {
     let t = &shared.tele;
     let cause = ipc_types::RevertCause::try_from(t.last_revert.load(Ordering::Relaxed))
         .unwrap_or(ipc_types::RevertCause::None);
     if cause == ipc_types::RevertCause::None {
-        return "none was started".into();
+        return "none started".into();
     }
     let value = crate::shared::load_f64(&t.revert_value);
     let detail = match cause {
@@ -338,7 +338,7 @@ pub fn last_withdrawal(shared: &Shared) -> String {
         _ => String::new(),
     };
     format!(
-        "the last was withdrawn at cycle {}: {}{detail}",
+        "withdrawn at cycle {}: {}{detail}",
         t.revert_cycle.load(Ordering::Relaxed),
         cause.name()
     )

@@ -419,13 +419,12 @@ impl Servo {
 
     /// Ends the trial at this cycle boundary: the committed gains from `cycle` on.
     fn withdraw(&mut self, cause: RevertCause, value: f64, cycle: u64) {
-        let Some(t) = self.trial.take() else {
-            return;
-        };
-        // The law took the trial's gains, so it takes the committed ones.
-        let _ = self.law.set_ismc_gains(t.committed);
-        self.gains_version = self.committed_version;
-        self.gains_cycle = cycle;
+        if let Some(t) = self.trial.take() {
+            // The law took the trial's gains, so it takes the committed ones.
+            let _ = self.law.set_ismc_gains(t.committed);
+            self.gains_version = self.committed_version;
+            self.gains_cycle = cycle;
+        }
         self.guard_tripped = None;
         self.withdrawal = Some(Withdrawal {
             cause,
@@ -438,16 +437,17 @@ impl Servo {
     /// At the cycle boundary: a guard trip of the last cycle, or a lease that has run out,
     /// ends the trial.
     fn end_trial_if_due(&mut self, now_ns: u64, cycle: u64) {
-        let Some(t) = self.trial else {
-            return;
+        // The guard ends an identification's excitation as it ends a trial.
+        let tripped = match self.guard_tripped {
+            Some(GuardTrip::Error(e)) => Some((RevertCause::GuardError, e)),
+            Some(GuardTrip::Chatter(c)) => Some((RevertCause::GuardChatter, c)),
+            None => None,
         };
-        match self.guard_tripped {
-            Some(GuardTrip::Error(e)) => self.withdraw(RevertCause::GuardError, e, cycle),
-            Some(GuardTrip::Chatter(c)) => self.withdraw(RevertCause::GuardChatter, c, cycle),
-            None if now_ns >= t.until_ns => {
-                self.withdraw(RevertCause::LeaseLapsed, f64::NAN, cycle)
-            }
-            None => {}
+        if let Some((cause, value)) = tripped {
+            self.stop_excitation();
+            self.withdraw(cause, value, cycle);
+        } else if self.trial.is_some_and(|t| now_ns >= t.until_ns) {
+            self.withdraw(RevertCause::LeaseLapsed, f64::NAN, cycle);
         }
     }
 
@@ -523,6 +523,7 @@ impl Servo {
                     end_cycle: cycle + period_samples * periods,
                 });
                 self.excitation_table.set_busy(true);
+                self.guard.reset();
                 Ack::Done
             }
             LoopRequest::Move { .. } | LoopRequest::Scan(_)
@@ -755,7 +756,7 @@ impl Servo {
                 match self.limit_passed(&command, r.y) {
                     Some(c) => self.trip(c, r.cycle),
                     None => {
-                        if self.trial.is_some() {
+                        if self.trial.is_some() || self.exciting(r.cycle) {
                             self.guard_tripped = self.guard.observe(out.error_m, out.u_sw_n);
                         }
                         self.last_u = command.u_n;
@@ -1374,6 +1375,40 @@ mod tests {
         assert_eq!(s.state(), ServoState::Faulted);
         assert!(!table.busy(), "a fault ends the excitation");
         assert!(!s.exciting(20));
+    }
+
+    #[test]
+    fn the_guard_ends_an_excitation_and_the_axis_stays_enabled() {
+        let table = std::sync::Arc::new(ExcitationTable::new(8));
+        let mut s = servo().with_excitation_table(std::sync::Arc::clone(&table));
+        table.write(&[1.0]).expect("free");
+        step(&mut s, sample_at(0, 0.0), Some(LoopRequest::Enable));
+        let excite = LoopRequest::Excite {
+            period_samples: 1,
+            periods: 1000,
+        };
+        step(&mut s, sample_at(1, 0.0), Some(excite));
+        // The stage 5 mm off: past the guard band (1 mm), inside the error limit (50 mm).
+        step(&mut s, sample_at(2, 5e-3), None);
+        assert!(s.exciting(3));
+        let t = step(&mut s, sample_at(3, 5e-3), None).0.unwrap().trace;
+        assert_eq!(
+            (t.u_exc_n, t.flags & trace_flags::EXCITING),
+            (0.0, 0),
+            "ended at the boundary"
+        );
+        assert!(!table.busy());
+        assert_eq!(s.state(), ServoState::Enabled);
+        let w = s.withdrawals().0.unwrap();
+        assert_eq!(
+            (w.cause, w.cycle, w.value),
+            (RevertCause::GuardError, 3, -5e-3)
+        );
+        assert_eq!(
+            s.gains_in_force().version,
+            0,
+            "no trial: the gains are as they were"
+        );
     }
 
     #[test]

@@ -437,7 +437,10 @@ fn ethercat_drive_fault_faults_the_loop_with_its_error_code() {
     // the loop still drives it (a loop that missed the flagged samples would drive on).
     std::thread::sleep(Duration::from_millis(200));
     let log = stack.adapter.log_text();
-    assert!(!log.contains("drive: Fault →"), "the drive was reset behind the loop: {log}");
+    assert!(
+        !log.contains("drive: Fault →"),
+        "the drive was reset behind the loop: {log}"
+    );
     // Reset and enable: the adapter resets the drive's fault and walks it back.
     drive.inject("");
     command_ok(&axis, &["reset"]);

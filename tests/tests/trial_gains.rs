@@ -93,7 +93,12 @@ fn kill9_of_the_tuner_mid_experiment_brings_the_committed_gains_back_within_the_
         (g["kappa"].as_f64(), g["eps"].as_f64()),
         (Some(40.0), Some(0.02))
     );
-    assert!(stack.daemon.log_text().contains("trial gains withdrawn"));
+    assert!(
+        stack
+            .daemon
+            .log_text()
+            .contains("trial gains or excitation withdrawn at cycle")
+    );
     stack.stop(&axis);
 }
 
@@ -177,11 +182,7 @@ fn committed_gains_survive_a_restart_and_a_corrupt_state_file_falls_back_to_the_
         [
             (1, 50.0, "tuner-client gains set".to_string()),
             (2, 60.0, "tuner-client gains set".to_string()),
-            (
-                3,
-                50.0,
-                "tuner-client gains rollback to v1".to_string()
-            ),
+            (3, 50.0, "tuner-client gains rollback to v1".to_string()),
         ]
     );
 

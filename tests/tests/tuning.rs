@@ -239,10 +239,17 @@ fn a_stall_injected_in_a_realtime_session_repeats_its_experiment_and_offline_giv
     let (ok, text) = tuner(&axis, &["gains", "get", "--json"]);
     assert!(ok, "{text}");
     let g: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
-    assert_eq!((g["kappa"].as_f64(), g["trial"].as_bool()), (Some(40.0), Some(false)), "{g}");
+    assert_eq!(
+        (g["kappa"].as_f64(), g["trial"].as_bool()),
+        (Some(40.0), Some(false)),
+        "{g}"
+    );
     let msg = command_ok(&axis, &["gains", "commit"]);
     assert!(
-        msg.contains(&format!("kappa {}", live["best"]["kappa"].as_f64().unwrap())),
+        msg.contains(&format!(
+            "kappa {}",
+            live["best"]["kappa"].as_f64().unwrap()
+        )),
         "{msg} / {}",
         live["best"]
     );
