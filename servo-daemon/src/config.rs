@@ -265,6 +265,16 @@ pub enum StabilityBound {
     Override,
 }
 
+impl StabilityBound {
+    /// `Override` where the operator overrode the bound (a request's flag, a commit made so).
+    pub fn overridden(yes: bool) -> Self {
+        match yes {
+            true => StabilityBound::Override,
+            false => StabilityBound::Enforce,
+        }
+    }
+}
+
 /// Gains outside the envelope, or not gains at all: one line for the person who asked.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{why}")]

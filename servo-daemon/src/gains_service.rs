@@ -186,10 +186,7 @@ impl GainsService {
         &self,
         req: &GainsRequest,
     ) -> Result<(IsmcGains, bool), (Option<GainsInForce>, String)> {
-        let bound = match req.flags & gains_flags::PAST_STABILITY_LIMIT != 0 {
-            true => StabilityBound::Override,
-            false => StabilityBound::Enforce,
-        };
+        let bound = StabilityBound::overridden(req.flags & gains_flags::PAST_STABILITY_LIMIT != 0);
         match self.envelope.check(req.kappa, req.eps, bound) {
             Ok(g) => Ok((g, self.envelope.past_bound(&g))),
             Err(why) => {

@@ -187,10 +187,7 @@ fn parse(text: &str, axis: &str, envelope: &GainEnvelope) -> Result<Vec<GainsEnt
         return Err(format!("it is axis {:?}'s, not {axis:?}'s", f.axis));
     }
     if let Some(e) = f.history.last() {
-        let bound = match e.past_limit {
-            true => StabilityBound::Override,
-            false => StabilityBound::Enforce,
-        };
+        let bound = StabilityBound::overridden(e.past_limit);
         envelope
             .check(e.kappa, e.eps, bound)
             .map_err(|why| format!("its committed gains v{}: {why}", e.version))?;
