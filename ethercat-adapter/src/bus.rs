@@ -130,9 +130,12 @@ impl Bus {
         let (tx, rx, pdu_loop) = STORAGE
             .try_split()
             .map_err(|_| "the EtherCAT frame storage is already in use".to_string())?;
+        // Bring-up only (the cycle has its own reply timeout): long enough that a host
+        // pause of tens of ms between a request and its answer is not a failed bring-up.
         let timeouts = Timeouts {
             state_transition: Duration::from_secs(3),
-            pdu: Duration::from_millis(30),
+            pdu: Duration::from_millis(100),
+            eeprom: Duration::from_millis(100),
             mailbox_response: Duration::from_millis(500),
             ..Timeouts::default()
         };

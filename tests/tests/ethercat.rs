@@ -320,6 +320,21 @@ fn ethercat_drive_refusing_safe_op_gives_one_clear_line() {
 }
 
 #[test]
+fn ethercat_probe_rides_out_a_host_pause_in_an_eeprom_read() {
+    // 40 ms: past ethercrab's default EEPROM timeout (10 ms), within this VM's pauses.
+    let ns = Netns::new();
+    let dir = scratch(&axis("ecat-probe"));
+    let _drive = Drive::start(&ns, &dir, &["--sii-stall-ms", "40"]);
+    let out = run("ethercat-adapter", &["probe", "--interface", &ns.main_if]);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.starts_with("SubDevice 0 at 0x1000"), "{stdout}");
+}
+
+#[test]
 fn ethercat_adapter_config_errors_name_the_file_the_key_and_the_reason() {
     let axis = axis("ecat-config");
     let dir = scratch(&axis);

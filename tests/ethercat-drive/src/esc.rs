@@ -5,6 +5,7 @@
 use crate::coe::{self, Dictionary};
 use crate::drive::Drive;
 use crate::sii;
+use std::time::{Duration, Instant};
 
 /// AL states (register 0x0130).
 pub mod al {
@@ -30,6 +31,9 @@ pub struct EscFaults {
     pub wrong_wkc: bool,
     /// Refuse requests into this AL state with this AL status code.
     pub refuse: Option<(u8, u16)>,
+    /// Keep the first EEPROM read busy this long: a host pause between the MainDevice's
+    /// read request and its answer, as this VM's stalls of several ms make one.
+    pub sii_stall: Option<Duration>,
 }
 
 /// One SubDevice.
@@ -43,6 +47,8 @@ pub struct Esc {
     /// Injected ESC faults.
     pub faults: EscFaults,
     mbox_in_full: bool,
+    /// The EEPROM read held busy by `faults.sii_stall`, done at this instant.
+    sii_busy_until: Option<Instant>,
 }
 
 const AL_CONTROL: u16 = 0x0120;
@@ -50,6 +56,8 @@ const AL_STATUS: u16 = 0x0130;
 const AL_CODE: u16 = 0x0134;
 const SII_CONTROL: u16 = 0x0502;
 const SII_DATA: u16 = 0x0508;
+/// SII control/status: an EEPROM operation in progress.
+const SII_BUSY: u16 = 0x8000;
 const STATION: u16 = 0x0010;
 
 impl Esc {
@@ -62,6 +70,7 @@ impl Esc {
             drive,
             faults: EscFaults::default(),
             mbox_in_full: false,
+            sii_busy_until: None,
         };
         // Type, revision, build; 8 FMMUs, 8 SMs, 8 KiB RAM; port 0 EBUS.
         esc.mem[0..8].copy_from_slice(&[0x11, 0x01, 0x00, 0x00, 8, 8, 8, 0x0f]);
@@ -202,6 +211,10 @@ impl Esc {
         // SM status registers: mailbox full (bit 3).
         self.mem[0x0805] = 0;
         self.mem[0x080d] = if self.mbox_in_full { 0x08 } else { 0 };
+        if self.sii_busy_until.is_some_and(|t| Instant::now() >= t) {
+            self.sii_busy_until = None;
+            self.sii_done();
+        }
     }
 
     fn after_write(&mut self, ado: u16, len: usize) {
@@ -262,6 +275,16 @@ impl Esc {
     }
 
     fn sii_command(&mut self) {
+        if let Some(stall) = self.faults.sii_stall.take() {
+            self.sii_busy_until = Some(Instant::now() + stall);
+            let control = self.get16(SII_CONTROL);
+            self.put16(SII_CONTROL, control | SII_BUSY);
+            return;
+        }
+        self.sii_done();
+    }
+
+    fn sii_done(&mut self) {
         let control = self.get16(SII_CONTROL);
         if control & 0x0100 != 0 {
             let word = self.get16(SII_CONTROL + 2) as usize;
@@ -270,7 +293,7 @@ impl Esc {
                 self.mem[SII_DATA as usize + i] = b;
             }
         }
-        // Done at once: not busy, no error, 4-byte reads.
+        // Done: not busy, no error, 4-byte reads.
         self.put16(SII_CONTROL, control & 0x00ff & !0x40);
     }
 

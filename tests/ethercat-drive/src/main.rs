@@ -4,14 +4,15 @@
 //! SubDevice at position 0, with no distributed clock.
 //!
 //! ```text
-//! ethercat-drive --interface IF [--control FILE] [--refuse STATE=CODE]
+//! ethercat-drive --interface IF [--control FILE] [--refuse STATE=CODE] [--sii-stall-ms MS]
 //! ```
 //!
 //! Faults are injected through the control file, read whenever it changes (looked at every
 //! 10 ms): its words are `fault=0xCODE` (a drive fault with that error code 0x603F, once per
 //! change of the file), `silent` (answer no frame while the word is there) and `wrong-wkc`
 //! (process data answered with a working counter one short). `--refuse safeop=0x001D`
-//! refuses every request into SafeOp (or `preop`, `op`) with that AL status code. In Op
+//! refuses every request into SafeOp (or `preop`, `op`) with that AL status code.
+//! `--sii-stall-ms 25` keeps the first EEPROM read busy for 25 ms, a host pause. In Op
 //! without process data for 100 ms (the sync manager watchdog) it falls to SafeOp with AL
 //! status code 0x001B and switches its power stage off. Frames of another EtherCAT header
 //! type than PDUs (1) are echoed unprocessed (the raw ping-pong of the round-trip bench).
@@ -30,6 +31,7 @@ struct Cli {
     interface: String,
     control: Option<PathBuf>,
     refuse: Option<(u8, u16)>,
+    sii_stall: Option<Duration>,
 }
 
 fn parse_state(s: &str) -> Option<u8> {
@@ -51,6 +53,7 @@ fn parse() -> Result<Cli, String> {
         interface: String::new(),
         control: None,
         refuse: None,
+        sii_stall: None,
     };
     while let Some(a) = args.next() {
         let mut value = || args.next().ok_or(format!("{a} needs a value"));
@@ -64,6 +67,11 @@ fn parse() -> Result<Cli, String> {
                     parse_state(s).ok_or(format!("--refuse: unknown state {s:?}"))?,
                     parse_hex(c).ok_or(format!("--refuse: bad AL status code {c:?}"))?,
                 ));
+            }
+            "--sii-stall-ms" => {
+                let v = value()?;
+                let ms = v.parse().map_err(|_| format!("--sii-stall-ms: not ms: {v:?}"))?;
+                cli.sii_stall = Some(Duration::from_millis(ms));
             }
             other => return Err(format!("unknown argument {other:?}")),
         }
@@ -114,6 +122,7 @@ fn run(cli: Cli) -> Result<(), String> {
         .map_err(|e| format!("{}: cannot open a raw socket: {e}", cli.interface))?;
     let mut esc = esc::Esc::new(drive::Drive::new());
     esc.faults.refuse = cli.refuse;
+    esc.faults.sii_stall = cli.sii_stall;
     let mut control = Control::default();
     let mut looked = Instant::now();
     let mut last_pd = Instant::now();
