@@ -296,3 +296,89 @@ fn identify_from_the_recording_of_a_realtime_run_gives_the_live_result_bit_for_b
     );
     stack.stop(&axis);
 }
+
+/// `tuner-client --axis AXIS ARGS..`, its stdout parsed as one JSON object.
+fn tuner_json(axis: &str, args: &[&str]) -> serde_json::Value {
+    let mut all = vec!["--axis", axis];
+    all.extend_from_slice(args);
+    let o = run("tuner-client", &all);
+    assert!(
+        o.status.success(),
+        "tuner-client {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("one JSON object")
+}
+
+#[test]
+fn self_tuning_over_ipc_with_the_identified_model_reaches_the_least_cost_of_a_sweep_on_a_perturbed_stage()
+ {
+    let _rt = realtime_turn();
+    let mut truth = StageParams::seed000();
+    truth.mass_kg *= 1.15;
+    truth.f1_hz *= 0.9;
+    let perturb = format!("mass_kg = {:?}\nf1_hz = {:?}", truth.mass_kg, truth.f1_hz);
+    let axis = axis("ident-tune");
+    let plant = plant_config(&axis, &perturb, true);
+    // Measure the stage with the shipped model in the loop, as a user would.
+    let stack = Stack::start(
+        &axis,
+        &daemon_config(&axis, ""),
+        &plant,
+        &["--clock", "lockstep"],
+    );
+    command_ok(&axis, &["enable"]);
+    let measured = stack.dir.join("identify");
+    let (ok, _, err) = identify(&axis, &measured, &[]);
+    assert!(ok, "{err}");
+    stack.stop(&axis);
+    let model = measured.join("model.json");
+    let mut rows = Vec::new();
+    for (what, extra) in [
+        (
+            "identified",
+            format!("[model]\nfile = {:?}\n", model.to_str().unwrap()),
+        ),
+        ("shipped", String::new()),
+    ] {
+        let cfg = daemon_config(&axis, "") + &extra;
+        let stack = Stack::start(&axis, &cfg, &plant, &["--clock", "lockstep"]);
+        command_ok(&axis, &["enable"]);
+        let servo_toml = stack.dir.join("servo.toml");
+        let knowledge = ["--daemon-config", servo_toml.to_str().unwrap()];
+        // The least cost of Fig. 5's grid of experiments on this stage and this law.
+        let grid = stack.dir.join("grid");
+        let mut args = vec!["sweep", "--out", grid.to_str().unwrap()];
+        args.extend(["--starts", "40,0.02", "--iterations", "1", "--reset-law"]);
+        args.extend(knowledge);
+        let o = run("tuner-client", &[&["--axis", &axis][..], &args].concat());
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let sweep: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(grid.join("sweep.json")).unwrap())
+                .unwrap();
+        let least = sweep["grid_min"]["cost"].as_f64().unwrap();
+        let mut args = vec!["tune", "--from", "40,0.02", "--iterations", "40"];
+        args.extend(["--reset-law", "--json"]);
+        args.extend(knowledge);
+        let tuned = tuner_json(&axis, &args);
+        let best = tuned["best"]["cost"].as_f64().unwrap();
+        eprintln!(
+            "perturbed stage over IPC, law and tuner on the {what} model: tuned J {best:.4e} m² \
+             ({:+.2} % of the grid's least {least:.4e}; gains {}, {})",
+            100.0 * (best / least - 1.0),
+            tuned["best"]["kappa"],
+            tuned["best"]["eps"]
+        );
+        rows.push((what, best, least));
+        stack.stop(&axis);
+    }
+    let (_, tuned, least) = rows[0];
+    assert!(
+        tuned <= 1.05 * least,
+        "identified model: tuned {tuned:e} vs the grid's least {least:e}"
+    );
+    eprintln!(
+        "tuned with the identified model / tuned with the shipped model: {:.3}",
+        tuned / rows[1].1
+    );
+}
