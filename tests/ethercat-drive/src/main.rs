@@ -70,7 +70,9 @@ fn parse() -> Result<Cli, String> {
             }
             "--sii-stall-ms" => {
                 let v = value()?;
-                let ms = v.parse().map_err(|_| format!("--sii-stall-ms: not ms: {v:?}"))?;
+                let ms = v
+                    .parse()
+                    .map_err(|_| format!("--sii-stall-ms: not ms: {v:?}"))?;
                 cli.sii_stall = Some(Duration::from_millis(ms));
             }
             other => return Err(format!("unknown argument {other:?}")),
