@@ -27,6 +27,7 @@ fn spec() -> MultisineSpec {
         f_lo_hz: 4.0,
         f_hi_hz: 1500.0,
         peak_n: 20.0,
+        phases: control::ident::Phases::Random,
         seed: 16,
     }
 }

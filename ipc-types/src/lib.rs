@@ -18,7 +18,7 @@ pub use wire_enum::UnknownValue;
 pub use services::{AxisPorts, IpcError, Topic};
 
 /// Version of the wire protocol: bumped whenever a message or a service's meaning changes.
-pub const PROTOCOL_VERSION: u32 = 7;
+pub const PROTOCOL_VERSION: u32 = 8;
 
 /// Longest axis name, bytes.
 pub const MAX_AXIS_LEN: usize = 32;
@@ -509,9 +509,19 @@ pub struct ControlRequest {
     pub excitation: ExcitationRequest,
 }
 
+wire_enum! {
+    /// The phases of an identification's multisine (`control::ident::Phases`).
+    pub enum ExcitationSignal {
+        /// Random phases from the request's seed.
+        Multisine = 0 => "multisine",
+        /// Schroeder phases: a linear sweep through the band once per period.
+        Sweep = 1 => "sweep",
+    }
+}
+
 /// The multisine an identification asks for (`control::ident::MultisineSpec` on the wire):
 /// a flat spectrum on the DFT lines of `period_samples` between the two frequencies, random
-/// phases from `seed`, `peak_n` the largest force, `periods` periods.
+/// phases from `seed` or a sweep (`signal`), `peak_n` the largest force, `periods` periods.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct ExcitationRequest {
@@ -527,6 +537,10 @@ pub struct ExcitationRequest {
     pub period_samples: u32,
     /// Periods to play.
     pub periods: u32,
+    /// An [`ExcitationSignal`].
+    pub signal: u32,
+    /// Zero.
+    pub reserved: u32,
 }
 
 impl ControlRequest {

@@ -16,8 +16,8 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use control::ident::multisine::MAX_PERIOD_SAMPLES;
-use control::ident::{Multisine, MultisineSpec};
-use ipc_types::ExcitationRequest;
+use control::ident::{Multisine, MultisineSpec, Phases};
+use ipc_types::{ExcitationRequest, ExcitationSignal};
 use serde::Deserialize;
 
 /// `[excitation]` of the daemon's config: the envelope of identification excitations.
@@ -89,12 +89,18 @@ impl ExcitationSection {
                 req.periods, self.max_periods
             ));
         }
+        let phases = match ExcitationSignal::try_from(req.signal) {
+            Ok(ExcitationSignal::Multisine) => Phases::Random,
+            Ok(ExcitationSignal::Sweep) => Phases::Sweep,
+            Err(e) => return Err(format!("refused: {e}")),
+        };
         Multisine::new(
             MultisineSpec {
                 period_samples: req.period_samples as usize,
                 f_lo_hz: req.f_lo_hz,
                 f_hi_hz: req.f_hi_hz,
                 peak_n: req.peak_n,
+                phases,
                 seed: req.seed,
             },
             period_s,
@@ -199,6 +205,7 @@ mod tests {
             seed: 1,
             period_samples: 2500,
             periods: 10,
+            ..ExcitationRequest::default()
         }
     }
 
@@ -239,6 +246,16 @@ mod tests {
             )
             .unwrap_err();
         assert!(e.contains("Nyquist"), "{e}");
+        let e = env
+            .build(&ExcitationRequest { signal: 7, ..req() }, 2e-4)
+            .unwrap_err();
+        assert!(e.contains("unknown ExcitationSignal value 7"), "{e}");
+        let sweep = ExcitationRequest {
+            signal: ExcitationSignal::Sweep as u32,
+            ..req()
+        };
+        let built = env.build(&sweep, 2e-4).expect("a sweep");
+        assert_eq!(built.spec().phases, Phases::Sweep);
         let e = ExcitationSection::default()
             .build(&req(), 2e-4)
             .unwrap_err();

@@ -139,7 +139,8 @@ fn check(out: &Path, v: &serde_json::Value, truth: &StageParams, what: &str) {
 }
 
 #[test]
-fn identify_in_lockstep_meets_the_tolerances_on_the_shipped_and_a_perturbed_stage() {
+fn identify_in_lockstep_meets_the_tolerances_on_the_shipped_and_a_perturbed_stage_with_either_signal()
+ {
     let _rt = realtime_turn();
     let nominal = StageParams::seed000();
     let mut perturbed = nominal;
@@ -149,11 +150,12 @@ fn identify_in_lockstep_meets_the_tolerances_on_the_shipped_and_a_perturbed_stag
         "mass_kg = {:?}\nf1_hz = {:?}",
         perturbed.mass_kg, perturbed.f1_hz
     );
-    for (what, truth, perturb) in [
-        ("nominal", nominal, String::new()),
-        ("perturbed", perturbed, keys),
+    for (what, truth, perturb, signal) in [
+        ("nominal", nominal, String::new(), "multisine"),
+        ("perturbed", perturbed, keys, "multisine"),
+        ("nominal, swept sine", nominal, String::new(), "sweep"),
     ] {
-        let axis = axis(&format!("ident-{what}"));
+        let axis = axis(&format!("ident-{}", what.replace([',', ' '], "")));
         let stack = Stack::start(
             &axis,
             &daemon_config(&axis, ""),
@@ -162,9 +164,19 @@ fn identify_in_lockstep_meets_the_tolerances_on_the_shipped_and_a_perturbed_stag
         );
         command_ok(&axis, &["enable"]);
         let out = stack.dir.join("identify");
-        let (ok, stdout, stderr) = identify(&axis, &out, &[]);
+        let (ok, stdout, stderr) = identify(&axis, &out, &["--signal", signal]);
         assert!(ok, "{what}: {stderr}");
         let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+        // A sweep spends less of the peak force on its crest than random phases.
+        let crest = v["crest_factor"].as_f64().unwrap();
+        assert!(
+            if signal == "sweep" {
+                crest < 2.0
+            } else {
+                crest > 2.0
+            },
+            "{what}: crest factor {crest}"
+        );
         assert_eq!(v["missed_cycles"], 0, "lockstep misses nothing");
         check(&out, &v, &truth, what);
         if what == "perturbed" {

@@ -29,8 +29,28 @@ pub struct Request {
     pub periods: u32,
     /// Samples per period (`None`: half a second).
     pub period_samples: Option<u32>,
+    /// The phases.
+    pub signal: Signal,
     /// Seed of the phases.
     pub seed: u64,
+}
+
+/// The phases of the excitation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Signal {
+    /// Random phases.
+    Multisine,
+    /// A linear sweep through the band once per period.
+    Sweep,
+}
+
+impl From<Signal> for ipc_types::ExcitationSignal {
+    fn from(s: Signal) -> Self {
+        match s {
+            Signal::Multisine => Self::Multisine,
+            Signal::Sweep => Self::Sweep,
+        }
+    }
 }
 
 /// Parses `F1:F2`.
@@ -60,6 +80,8 @@ pub fn run_live(axis: &Axis, req: &Request) -> Result<(Vec<TraceSample>, f64), S
         seed: req.seed,
         period_samples,
         periods: total_periods,
+        signal: ipc_types::ExcitationSignal::from(req.signal) as u32,
+        reserved: 0,
     };
     let mut tap = Tap::open(axis)?;
     tap.pump()?;
@@ -605,6 +627,7 @@ mod tests {
             f_lo_hz: 4.0,
             f_hi_hz: 1500.0,
             peak_n: 20.0,
+            phases: control::ident::Phases::Random,
             seed: 16,
         };
         let mut player = Multisine::new(spec, T)

@@ -154,7 +154,7 @@ enum Command {
         setup: Setup,
     },
     /// Measure the plant's frequency response in closed loop on an Enabled axis at rest (a
-    /// multisine added to the command by the daemon), fit the seed-000 model structure to it,
+    /// multisine or sweep added to the command by the daemon), fit the seed-000 model structure to it,
     /// and write the model file, the FRF and Bode plots into --out; or the same estimate from
     /// a recording of one (--from), bit for bit.
     Identify {
@@ -170,6 +170,10 @@ enum Command {
         /// Samples per period (default: half a second of the loop's rate).
         #[arg(long)]
         period_samples: Option<u32>,
+        /// Random phases (multisine) or a linear sweep through the band once per period
+        /// (sweep: the same flat lines at about half the crest factor).
+        #[arg(long, value_enum, default_value_t = identify::Signal::Multisine)]
+        signal: identify::Signal,
         /// Seed of the multisine's phases.
         #[arg(long, default_value_t = 16)]
         seed: u64,
@@ -362,6 +366,7 @@ fn run(cli: &Cli) -> Result<(), String> {
             amplitude,
             periods,
             period_samples,
+            signal,
             seed,
             from,
             model,
@@ -381,6 +386,7 @@ fn run(cli: &Cli) -> Result<(), String> {
                         peak_n: *amplitude,
                         periods: *periods,
                         period_samples: *period_samples,
+                        signal: *signal,
                         seed: *seed,
                     };
                     identify::run_live(&Axis::connect(&cli.axis)?, &req)?

@@ -28,7 +28,7 @@ pub mod multisine;
 
 pub use fit::{BandResidual, FitOptions, StageFit, StageParams, fit_stage};
 pub use frf::{Frf, estimate_frf};
-pub use multisine::{ExcitationPlayer, Multisine, MultisineSpec};
+pub use multisine::{ExcitationPlayer, Multisine, MultisineSpec, Phases};
 
 crate::error::message_error!(
     /// An identification request or record that cannot be used.

@@ -1,11 +1,18 @@
 //! The excitation: a multisine with a flat amplitude spectrum over a band, on the DFT lines of
 //! an integer-period record, with random phases.
 //!
-//! x(t) = a · Σ_k cos(2π k t / N + φ_k), k over every line with F1 ≤ k/(N ΔT) ≤ F2, φ_k
-//! uniform on [0, 2π) from a seed, a chosen so that max |x| over a period is the requested
-//! peak force (what an envelope bounds). Random phases give a crest factor (peak / RMS) of
-//! about 3 to 4 for a few hundred lines; it is reported so the operator can see how much of
-//! the peak force is spent on it.
+//! x(t) = a · Σ_k cos(2π k t / N + φ_k), k over every line with F1 ≤ k/(N ΔT) ≤ F2, a
+//! chosen so that max |x| over a period is the requested peak force (what an envelope
+//! bounds). The phases are one of two ([`Phases`]):
+//! - random, φ_k uniform on [0, 2π) from a seed: a noise-like signal, crest factor (peak /
+//!   RMS) about 3 to 4 for a few hundred lines;
+//! - a sweep, Schroeder's φ_i = −π i²/K for the i-th of K lines: line i's group delay is
+//!   i N/K samples, so the signal is a sine whose frequency runs linearly from F1 to F2 once
+//!   per period — a swept sine that is periodic, with the same exactly flat lines and so the
+//!   same estimator, and a crest factor about 1.5: at one peak force each line gets about
+//!   twice the amplitude of random phases.
+//!
+//! The crest factor is reported so the operator can see how much of the peak force it costs.
 //!
 //! The table of one period is computed once, when the request is validated (it allocates);
 //! [`ExcitationPlayer`] then plays it sample by sample without allocating, for the real-time
@@ -13,7 +20,18 @@
 
 use super::IdentError;
 
-/// What to excite: the band, the record, the peak force and the phases' seed.
+/// How the lines' phases are chosen (see the module's doc).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Phases {
+    /// Uniform random from the spec's seed.
+    #[default]
+    Random,
+    /// Schroeder's: a linear sweep from F1 to F2 once per period.
+    Sweep,
+}
+
+/// What to excite: the band, the record, the peak force and the phases.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MultisineSpec {
     /// Samples in one period N (the frequency resolution is 1/(N ΔT)).
@@ -24,6 +42,8 @@ pub struct MultisineSpec {
     pub f_hi_hz: f64,
     /// Peak of the excitation force over a period, N.
     pub peak_n: f64,
+    /// Random phases or a sweep.
+    pub phases: Phases,
     /// Seed of the random phases.
     pub seed: u64,
 }
@@ -104,11 +124,18 @@ impl Multisine {
             )));
         }
         let mut state = spec.seed;
-        let phases: Vec<f64> = lines
-            .iter()
-            .map(|_| {
-                let u = (splitmix(&mut state) >> 11) as f64 / (1u64 << 53) as f64;
-                2.0 * std::f64::consts::PI * u
+        let count = lines.len() as f64;
+        let phases: Vec<f64> = (0..lines.len())
+            .map(|i| match spec.phases {
+                Phases::Random => {
+                    let u = (splitmix(&mut state) >> 11) as f64 / (1u64 << 53) as f64;
+                    2.0 * std::f64::consts::PI * u
+                }
+                Phases::Sweep => {
+                    // i² / K mod 2 first, so that the phase keeps its digits for many lines.
+                    let i = i as f64;
+                    -std::f64::consts::PI * ((i * i) % (2.0 * count)) / count
+                }
             })
             .collect();
         // cos(2π k t / N + φ) with the angle's integer part k·t reduced mod N first, so that
@@ -244,13 +271,46 @@ mod tests {
             f_lo_hz: 4.0,
             f_hi_hz: 1500.0,
             peak_n: 20.0,
+            phases: Phases::Random,
             seed: 7,
+        }
+    }
+
+    fn sweep() -> MultisineSpec {
+        MultisineSpec {
+            phases: Phases::Sweep,
+            ..spec()
         }
     }
 
     #[test]
     fn multisine_has_flat_lines_in_band_and_nothing_elsewhere() {
-        let ms = Multisine::new(spec(), T).expect("valid");
+        for spec in [spec(), sweep()] {
+            flat_lines_in_band(spec);
+        }
+        let random = Multisine::new(spec(), T).expect("valid").crest_factor();
+        let swept = Multisine::new(sweep(), T).expect("valid").crest_factor();
+        assert!(random > 2.0 && random < 6.0, "{random}");
+        assert!(swept < 2.0, "{swept}");
+    }
+
+    #[test]
+    fn the_sweep_runs_from_the_low_to_the_high_end_of_the_band_once_per_period() {
+        let ms = Multisine::new(sweep(), T).expect("valid");
+        // Zero crossings count the frequency: the band's first quarter (4-378 Hz) is played
+        // in the period's first quarter, its last (1126-1500 Hz) in the last.
+        let crossings = |x: &[f64]| x.windows(2).filter(|w| w[0] * w[1] < 0.0).count() as f64;
+        let q = ms.table().len() / 4;
+        let (first, last) = (crossings(&ms.table()[..q]), crossings(&ms.table()[3 * q..]));
+        let quarter_s = q as f64 * T;
+        // A sine of f Hz crosses zero 2f times a second.
+        let (f_first, f_last) = (first / (2.0 * quarter_s), last / (2.0 * quarter_s));
+        assert!(f_first > 100.0 && f_first < 300.0, "{f_first} Hz");
+        assert!(f_last > 1150.0 && f_last < 1450.0, "{f_last} Hz");
+    }
+
+    fn flat_lines_in_band(spec: MultisineSpec) {
+        let ms = Multisine::new(spec, T).expect("valid");
         assert_eq!(ms.lines().first(), Some(&2));
         assert_eq!(ms.lines().last(), Some(&750));
         let n = 2500;
@@ -272,7 +332,6 @@ mod tests {
             };
             assert!((amp - want).abs() < 1e-9, "line {k}: {amp} vs {want}");
         }
-        assert!(ms.crest_factor() > 2.0 && ms.crest_factor() < 6.0);
     }
 
     #[test]
