@@ -22,6 +22,9 @@ mod surface;
 mod switching;
 mod vgpid;
 
+pub mod sensitivity;
+pub mod tuning;
+
 pub use surface::{Surface, SurfaceParams, SurfaceSample, sig};
 pub use switching::{AccelGain, Switching, alpha};
 pub use vgpid::{Vgpid, VgpidParams};

@@ -1,0 +1,252 @@
+//! Seed 002, Fig. 5: CGSTA, VGSTA (LVGSTA), IFVSTA and PFVSTA with the gains of Table I
+//! in acceleration phases, on the true plant (K = 3.9124, Tv = 1.092) with the nominal
+//! K̄ = 4, T̄v = 1 in the laws and white measurement noise. Prints the RMS and MAX of
+//! e = p − r per acceleration level, writes out/pfvsta_fig5_<rate>.png: the reference
+//! accelerations (a1), (a2) above the errors (b1), (b2).
+//!
+//! The text gives no numbers for the accelerations of Fig. 5 (a1), (a2), only that the
+//! errors grow with the acceleration and that the phases are those of a wafer stage
+//! (under 0.1 s). Read here as two runs of the same pulse train at two levels, LOW_MPS2
+//! and the scan's peak of 10 m/s²: rest, then +A for PULSE_S and −A for PULSE_S (back at
+//! rest), a pause, and the same the other way, so both signs and the 0.1 s after each
+//! acceleration phase are seen.
+//!
+//! `cargo run --release -p control --example pfvsta_fig5 -- [--rate 10000|5000] [--noise-m SIGMA]`
+
+use control::Setpoint;
+use control::models::seed002;
+use control::scan::ErrorStats;
+use control::sim::{Trace, simulate};
+use control::stage::{Stage, StageConfig};
+use plotters::prelude::*;
+
+const OUT_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../out");
+const ORDER: [&str; 4] = ["CGSTA", "LVGSTA", "IFVSTA", "PFVSTA"];
+/// The lower acceleration level (a1), m/s²; (a2) is the scan's 10 m/s².
+const LOW_MPS2: f64 = 5.0;
+const HIGH_MPS2: f64 = 10.0;
+/// Rest before the first pulse and between the two pairs, s.
+const REST_S: f64 = 0.1;
+/// Length of one acceleration pulse, s.
+const PULSE_S: f64 = 0.05;
+
+/// The pulse train at level `accel_mps2`: piecewise-constant acceleration, integrated
+/// exactly, as the paper designs the acceleration and integrates it.
+struct Pulses {
+    /// (start time s, acceleration m/s²) of each segment; the last lasts forever.
+    segments: Vec<(f64, f64)>,
+}
+
+impl Pulses {
+    fn new(accel_mps2: f64) -> Self {
+        let a = accel_mps2;
+        let plan = [
+            (REST_S, 0.0),
+            (PULSE_S, a),
+            (PULSE_S, -a),
+            (REST_S, 0.0),
+            (PULSE_S, -a),
+            (PULSE_S, a),
+            (REST_S, 0.0),
+        ];
+        let mut t = 0.0;
+        let segments = plan
+            .iter()
+            .map(|&(len, acc)| {
+                let seg = (t, acc);
+                t += len;
+                seg
+            })
+            .collect();
+        Self { segments }
+    }
+
+    fn duration_s(&self) -> f64 {
+        self.segments.last().map_or(0.0, |s| s.0 + REST_S)
+    }
+
+    fn at(&self, t_s: f64) -> Setpoint {
+        let (mut p, mut v) = (0.0, 0.0);
+        for (i, &(start, acc)) in self.segments.iter().enumerate() {
+            let end = self.segments.get(i + 1).map_or(f64::INFINITY, |s| s.0);
+            // Boundaries on a sample belong to the segment after them (1 ns of rounding).
+            if t_s + 1e-9 < end {
+                let dt = t_s - start;
+                return Setpoint {
+                    position_m: p + v * dt + 0.5 * acc * dt * dt,
+                    velocity_mps: v + acc * dt,
+                    accel_mps2: acc,
+                };
+            }
+            let dt = end - start;
+            p += v * dt + 0.5 * acc * dt * dt;
+            v += acc * dt;
+        }
+        Setpoint::hold(p)
+    }
+}
+
+struct Args {
+    rate_hz: f64,
+    noise_std_m: f64,
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut args = Args {
+        rate_hz: 10_000.0,
+        noise_std_m: 1e-8,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(a) = it.next() {
+        let mut value = |name: &str| -> Result<f64, String> {
+            let v = it.next().ok_or(format!("{name} needs a value"))?;
+            v.parse().map_err(|_| format!("{name}: not a number: {v}"))
+        };
+        match a.as_str() {
+            "--rate" => args.rate_hz = value("--rate")?,
+            "--noise-m" => args.noise_std_m = value("--noise-m")?,
+            other => return Err(format!("unknown argument {other}")),
+        }
+    }
+    if args.rate_hz != 10_000.0 && args.rate_hz != 5_000.0 {
+        return Err(format!("--rate takes 10000 or 5000, got {}", args.rate_hz));
+    }
+    Ok(args)
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("pfvsta_fig5: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<(), Box<dyn std::error::Error>> {
+    let args = parse_args()?;
+    let model = seed002();
+    let period_s = 1.0 / args.rate_hz;
+    println!(
+        "Seed 002, Fig. 5: Table I gains, acceleration pulses of {PULSE_S} s at {LOW_MPS2} and {HIGH_MPS2} m/s², \
+         {} Hz, noise σ = {:.0e} m; e = p − r in µm",
+        args.rate_hz, args.noise_std_m
+    );
+    println!(
+        "{:<8} {:>10} {:>10} {:>10} {:>10}",
+        "law", "rms a1", "max a1", "rms a2", "max a2"
+    );
+    let levels = [Pulses::new(LOW_MPS2), Pulses::new(HIGH_MPS2)];
+    let mut runs: Vec<(&str, [Trace; 2])> = Vec::new();
+    for name in ORDER {
+        let spec = model
+            .table1_printed
+            .get(name)
+            .ok_or(format!("no Table I gains for {name}"))?;
+        let mut traces = Vec::new();
+        for pulses in &levels {
+            let config = StageConfig {
+                noise_std_m: args.noise_std_m,
+                noise_seed: 5,
+                ..StageConfig::default()
+            };
+            let mut stage = Stage::new(model.plant(period_s)?, period_s, config);
+            let n = (pulses.duration_s() / period_s).round() as usize;
+            let mut law = spec.build(period_s, None)?;
+            traces.push(simulate(
+                &mut stage,
+                &mut law,
+                |k| pulses.at(k as f64 * period_s),
+                n,
+            ));
+        }
+        let stats: Vec<ErrorStats> = traces
+            .iter()
+            .map(|t| ErrorStats::of(true_error(t)))
+            .collect();
+        println!(
+            "{name:<8} {:>10.4} {:>10.4} {:>10.4} {:>10.4}",
+            stats[0].rms_m * 1e6,
+            stats[0].max_m * 1e6,
+            stats[1].rms_m * 1e6,
+            stats[1].max_m * 1e6
+        );
+        let [a, b]: [Trace; 2] = traces.try_into().map_err(|_| "two levels")?;
+        runs.push((name, [a, b]));
+    }
+    let path = format!("{OUT_DIR}/pfvsta_fig5_{}.png", args.rate_hz as u64);
+    plot(&runs, &path)?;
+    println!("wrote {path}");
+    Ok(())
+}
+
+/// e = p − r of the paper, from the true position.
+fn true_error(t: &Trace) -> impl Iterator<Item = f64> + '_ {
+    t.y_m.iter().zip(&t.r_m).map(|(y, r)| y - r)
+}
+
+fn plot(runs: &[(&str, [Trace; 2])], path: &str) -> Result<(), Box<dyn std::error::Error>> {
+    std::fs::create_dir_all(OUT_DIR)?;
+    let root = BitMapBackend::new(path, (1400, 800)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let columns = root.split_evenly((1, 2));
+    let colours = [RED, BLUE, MAGENTA, GREEN];
+    for (level, column) in columns.iter().enumerate() {
+        let (top, bottom) = column.split_vertically(250);
+        let t = &runs[0].1[level].t_s;
+        let (t0, t1) = (t[0], t[t.len() - 1]);
+        let accel = &runs[0].1[level].a_mps2;
+        let mut chart = ChartBuilder::on(&top)
+            .margin(6)
+            .caption(
+                format!("(a{}) reference acceleration", level + 1),
+                ("sans-serif", 16),
+            )
+            .x_label_area_size(20)
+            .y_label_area_size(50)
+            .build_cartesian_2d(t0..t1, -11.0..11.0)?;
+        chart.configure_mesh().y_desc("r̈ [m/s²]").draw()?;
+        chart.draw_series(LineSeries::new(
+            t.iter().copied().zip(accel.iter().copied()),
+            BLACK.stroke_width(1),
+        ))?;
+        let lim = runs
+            .iter()
+            .flat_map(|(_, tr)| true_error(&tr[level]).map(f64::abs))
+            .filter(|e| e.is_finite())
+            .fold(1e-9, f64::max)
+            * 1e6;
+        let mut chart = ChartBuilder::on(&bottom)
+            .margin(6)
+            .caption(
+                format!("(b{}) tracking error", level + 1),
+                ("sans-serif", 16),
+            )
+            .x_label_area_size(20)
+            .y_label_area_size(50)
+            .build_cartesian_2d(t0..t1, -lim * 1.05..lim * 1.05)?;
+        chart
+            .configure_mesh()
+            .y_desc("e [µm]")
+            .x_desc("t [s]")
+            .draw()?;
+        for ((name, tr), colour) in runs.iter().zip(colours) {
+            let pts = tr[level]
+                .t_s
+                .iter()
+                .copied()
+                .zip(true_error(&tr[level]).map(|e| (e * 1e6).clamp(-lim, lim)));
+            chart
+                .draw_series(LineSeries::new(pts, colour.stroke_width(1)))?
+                .label(*name)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.8))
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}

@@ -1,0 +1,231 @@
+//! Issue 15: PFVSTA self-tuned on the seed-002 scan (Fig. 6), against its printed gains and
+//! against LVGSTA and FCGSTA with theirs.
+//!
+//! The tuner ([`control::sta::tuning`]) runs the scan with noise seed TUNE_SEED and
+//! minimises J = Σ e² over the scanning phases (e measured); the table is then taken on
+//! the scan of `pfvsta_scan` (noise seed CHECK_SEED, a different noise sample) at several
+//! noise levels, with the true error e = p − r per phase, so no gain is tuned to one phase
+//! or one noise sample. First the normalised sensitivities |θ ∂J/∂θ|/J at the printed gains
+//! that pick the tuned parameters.
+//!
+//! `cargo run --release -p control --example pfvsta_tune -- [--rate 10000|5000] [--json]
+//!  [--noise-m SIGMA] [--iterations N]`
+
+use control::any_law::LawSpec;
+use control::models::seed002;
+use control::scan::ScanPhase;
+use control::seed002_scan::{ScanExperiment, ScanRun};
+use control::sta::tuning::{CostSensitivity, ScanTuning, TunerConfig, Tuning, tuned_params};
+use serde_json::json;
+
+/// The noise sample the tuner sees.
+const TUNE_SEED: u64 = 7;
+/// The noise sample of the check (that of `pfvsta_scan`).
+const CHECK_SEED: u64 = 2;
+/// Noise levels of the check, m.
+const CHECK_NOISE_M: [f64; 3] = [1e-9, 1e-8, 3e-8];
+const BASELINES: [&str; 2] = ["LVGSTA", "FCGSTA"];
+const PHASES: [ScanPhase; 3] = [ScanPhase::Idle, ScanPhase::AccelDecel, ScanPhase::Scan];
+
+struct Args {
+    rate_hz: f64,
+    json: bool,
+    noise_std_m: f64,
+    iterations: usize,
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut args = Args {
+        rate_hz: 10_000.0,
+        json: false,
+        noise_std_m: 1e-8,
+        iterations: 30,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(a) = it.next() {
+        let mut value = |name: &str| -> Result<f64, String> {
+            let v = it.next().ok_or(format!("{name} needs a value"))?;
+            v.parse().map_err(|_| format!("{name}: not a number: {v}"))
+        };
+        match a.as_str() {
+            "--json" => args.json = true,
+            "--rate" => args.rate_hz = value("--rate")?,
+            "--noise-m" => args.noise_std_m = value("--noise-m")?,
+            "--iterations" => args.iterations = value("--iterations")? as usize,
+            other => return Err(format!("unknown argument {other}")),
+        }
+    }
+    if args.rate_hz != 10_000.0 && args.rate_hz != 5_000.0 {
+        return Err(format!("--rate takes 10000 or 5000, got {}", args.rate_hz));
+    }
+    Ok(args)
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("pfvsta_tune: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<(), Box<dyn std::error::Error>> {
+    let args = parse_args()?;
+    let model = seed002();
+    let LawSpec::Pfvsta(printed) = model.fig6_printed["PFVSTA"] else {
+        return Err("the model file's PFVSTA gains are not PFVSTA's".into());
+    };
+    let cfg = TunerConfig::default();
+    let tuning = ScanTuning::new(
+        &model,
+        ScanExperiment {
+            period_s: 1.0 / args.rate_hz,
+            noise_std_m: args.noise_std_m,
+            noise_seed: TUNE_SEED,
+            step_disturbance: true,
+        },
+    )?;
+    let sens = tuning.cost_sensitivities(&printed, cfg.smoothing, 1e-3)?;
+    let tuned = tuning.tune(printed, &tuned_params(&printed), &cfg, args.iterations)?;
+
+    let mut checks = Vec::new();
+    for noise in CHECK_NOISE_M {
+        let exp = ScanExperiment {
+            noise_std_m: noise,
+            noise_seed: CHECK_SEED,
+            ..*tuning.scan()
+        };
+        let mut rows = vec![
+            (
+                "PFVSTA printed",
+                exp.run(
+                    &model,
+                    &mut LawSpec::Pfvsta(printed).build(exp.period_s, None)?,
+                )?,
+            ),
+            (
+                "PFVSTA tuned",
+                exp.run(
+                    &model,
+                    &mut LawSpec::Pfvsta(tuned.best).build(exp.period_s, None)?,
+                )?,
+            ),
+        ];
+        for name in BASELINES {
+            let spec = model
+                .fig6_printed
+                .get(name)
+                .ok_or(format!("no gains for {name}"))?;
+            rows.push((name, exp.run(&model, &mut spec.build(exp.period_s, None)?)?));
+        }
+        checks.push((noise, rows));
+    }
+    if args.json {
+        let checks: Vec<_> = checks
+            .iter()
+            .map(|(noise, rows)| {
+                let laws: serde_json::Map<_, _> = rows
+                    .iter()
+                    .map(|(n, r)| (n.to_string(), summary(r)))
+                    .collect();
+                json!({"noise_std_m": noise, "noise_seed": CHECK_SEED, "laws": laws})
+            })
+            .collect();
+        let out = json!({
+            "rate_hz": args.rate_hz, "tune_noise_std_m": args.noise_std_m, "tune_noise_seed": TUNE_SEED,
+            "cost": "J = sum of e_measured^2 over the scanning phases, m^2",
+            "sensitivities": sens, "config": cfg, "tuned_params": tuned_params(&printed),
+            "printed": printed, "iterations": tuned.iterations,
+            "best": {"gains": tuned.best, "cost": tuned.best_cost}, "checks": checks,
+        });
+        println!("{out}");
+    } else {
+        print_report(&args, &sens, &tuned, &checks);
+    }
+    Ok(())
+}
+
+fn summary(run: &ScanRun) -> serde_json::Value {
+    let stats = |p| {
+        let s = run.phase_stats(p);
+        json!({"rms_m": s.rms_m, "max_m": s.max_m})
+    };
+    json!({
+        "idle": stats(ScanPhase::Idle), "ad": stats(ScanPhase::AccelDecel),
+        "scan": stats(ScanPhase::Scan), "bounded": run.is_bounded(),
+    })
+}
+
+fn print_report(
+    args: &Args,
+    sens: &[CostSensitivity],
+    tuned: &Tuning,
+    checks: &[(f64, Vec<(&str, ScanRun)>)],
+) {
+    println!(
+        "PFVSTA self-tuning on the seed-002 scan at {} Hz: tuned with noise σ = {:.0e} m (seed {TUNE_SEED}), \
+         J = Σ e_measured² over the scanning phases",
+        args.rate_hz, args.noise_std_m
+    );
+    println!("\nSensitivity of J at the printed gains, |θ ∂J/∂θ| / J:");
+    println!(
+        "{:<14} {:>12} {:>12} {:>12}",
+        "parameter", "θ", "tangent", "finite diff"
+    );
+    for s in sens {
+        let tangent = s
+            .from_tangent
+            .map_or("—".to_string(), |t| format!("{:.3e}", (t / s.cost).abs()));
+        println!(
+            "{:<14} {:>12.4} {:>12} {:>12.3e}",
+            s.param.name(),
+            s.value,
+            tangent,
+            (s.finite_difference / s.cost).abs()
+        );
+    }
+    println!("\nIterations:");
+    println!(
+        "{:>3} {:>12} {:>9} {:>6}  gains tried",
+        "k", "J m²", "verdict", "β"
+    );
+    for it in &tuned.iterations {
+        println!(
+            "{:>3} {:>12.4e} {:>9} {:>6.3}  {}",
+            it.k,
+            it.cost,
+            format!("{:?}", it.verdict),
+            it.beta,
+            gains(&it.tried)
+        );
+    }
+    println!(
+        "\nbest: {}  J = {:.4e} m²",
+        gains(&tuned.best),
+        tuned.best_cost
+    );
+    for (noise, rows) in checks {
+        println!(
+            "\nCheck: noise σ = {noise:.0e} m (seed {CHECK_SEED}), step on; true e = p − r, RMS in µm"
+        );
+        println!("{:<16} {:>9} {:>9} {:>9}", "law", "idle", "A/D", "scan");
+        for (name, run) in rows {
+            let cols: String = PHASES
+                .iter()
+                .map(|&p| format!(" {:>9.4}", run.phase_stats(p).rms_m * 1e6))
+                .collect();
+            println!("{name:<16}{cols}");
+        }
+        let scan = |i: usize| rows[i].1.phase_stats(ScanPhase::Scan).rms_m;
+        println!(
+            "tuned vs printed scan RMS: {:+.1} %",
+            (scan(1) / scan(0) - 1.0) * 100.0
+        );
+    }
+}
+
+fn gains(s: &control::any_law::PfvstaSpec) -> String {
+    format!(
+        "k1 {:.4} k2 {:.4} a {:.4} xi {:.3} h1 {:.4}|r̈|+{:.4} h2 {:.4}|r̈|+{:.4}",
+        s.k1, s.k2, s.a, s.xi, s.h1.per_accel, s.h1.base, s.h2.per_accel, s.h2.base
+    )
+}
