@@ -183,69 +183,61 @@ fn true_error(t: &Trace) -> impl Iterator<Item = f64> + '_ {
     t.y_m.iter().zip(&t.r_m).map(|(y, r)| y - r)
 }
 
+/// Per column (a1/b1, a2/b2): the acceleration, then one panel per law on its own scale,
+/// since the errors differ by four orders of magnitude between the laws.
 fn plot(runs: &[(&str, [Trace; 2])], path: &str) -> Result<(), Box<dyn std::error::Error>> {
     std::fs::create_dir_all(OUT_DIR)?;
-    let root = BitMapBackend::new(path, (1400, 800)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1400, 1000)).into_drawing_area();
     root.fill(&WHITE)?;
-    let columns = root.split_evenly((1, 2));
     let colours = [RED, BLUE, MAGENTA, GREEN];
-    for (level, column) in columns.iter().enumerate() {
-        let (top, bottom) = column.split_vertically(250);
-        let t = &runs[0].1[level].t_s;
-        let (t0, t1) = (t[0], t[t.len() - 1]);
-        let accel = &runs[0].1[level].a_mps2;
-        let mut chart = ChartBuilder::on(&top)
-            .margin(6)
+    for (level, column) in root.split_evenly((1, 2)).iter().enumerate() {
+        let panels = column.split_evenly((runs.len() + 1, 1));
+        let first = &runs[0].1[level];
+        let (t0, t1) = (first.t_s[0], first.t_s[first.t_s.len() - 1]);
+        let mut chart = ChartBuilder::on(&panels[0])
+            .margin(4)
             .caption(
                 format!("(a{}) reference acceleration", level + 1),
-                ("sans-serif", 16),
+                ("sans-serif", 15),
             )
-            .x_label_area_size(20)
-            .y_label_area_size(50)
+            .x_label_area_size(18)
+            .y_label_area_size(60)
             .build_cartesian_2d(t0..t1, -11.0..11.0)?;
-        chart.configure_mesh().y_desc("r̈ [m/s²]").draw()?;
-        chart.draw_series(LineSeries::new(
-            t.iter().copied().zip(accel.iter().copied()),
-            BLACK.stroke_width(1),
-        ))?;
-        let lim = runs
-            .iter()
-            .flat_map(|(_, tr)| true_error(&tr[level]).map(f64::abs))
-            .filter(|e| e.is_finite())
-            .fold(1e-9, f64::max)
-            * 1e6;
-        let mut chart = ChartBuilder::on(&bottom)
-            .margin(6)
-            .caption(
-                format!("(b{}) tracking error", level + 1),
-                ("sans-serif", 16),
-            )
-            .x_label_area_size(20)
-            .y_label_area_size(50)
-            .build_cartesian_2d(t0..t1, -lim * 1.05..lim * 1.05)?;
         chart
             .configure_mesh()
-            .y_desc("e [µm]")
-            .x_desc("t [s]")
+            .y_desc("r̈ [m/s²]")
+            .y_labels(5)
             .draw()?;
-        for ((name, tr), colour) in runs.iter().zip(colours) {
-            let pts = tr[level]
-                .t_s
-                .iter()
-                .copied()
-                .zip(true_error(&tr[level]).map(|e| (e * 1e6).clamp(-lim, lim)));
+        chart.draw_series(LineSeries::new(
+            first.t_s.iter().copied().zip(first.a_mps2.iter().copied()),
+            BLACK.stroke_width(1),
+        ))?;
+        for (((name, traces), panel), colour) in runs.iter().zip(&panels[1..]).zip(colours) {
+            let tr = &traces[level];
+            let lim = true_error(tr)
+                .map(f64::abs)
+                .filter(|e| e.is_finite())
+                .fold(1e-9, f64::max)
+                * 1e6;
+            let mut chart = ChartBuilder::on(panel)
+                .margin(4)
+                .x_label_area_size(18)
+                .y_label_area_size(60)
+                .build_cartesian_2d(t0..t1, -lim * 1.05..lim * 1.05)?;
+            chart.configure_mesh().y_desc("e [µm]").y_labels(4).draw()?;
+            let pts = tr.t_s.iter().copied().zip(true_error(tr).map(|e| e * 1e6));
             chart
                 .draw_series(LineSeries::new(pts, colour.stroke_width(1)))?
-                .label(*name)
+                .label(format!("(b{}) {name}", level + 1))
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
                 });
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.8))
+                .draw()?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.8))
-            .draw()?;
     }
     root.present()?;
     Ok(())
