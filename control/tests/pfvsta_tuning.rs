@@ -73,34 +73,80 @@ const EXACT: Smoothing = Smoothing {
     s_mps: 1e-12,
 };
 
-/// The finite-difference step of `param` at `spec`: 1e-6 of θ, and for a slope in |r̈| the
-/// step that moves the gain at the peak acceleration as much as its base's step does.
-/// Over 1e-7..1e-2 relative the mismatch falls to a floor near these steps and then rises
-/// again: below, rounding in the simulated error; above, a step that moves a sample across
-/// e = 0 or s = 0, where the law has a kink (Φ1, sig(e)^a) or a jump (Φ2).
-fn fd_step(model: &Seed002, spec: &PfvstaSpec, param: PfvstaParam) -> f64 {
+/// The finite-difference step of `param` at `spec`, `relative` of θ, and for a slope in
+/// |r̈| the step that moves the gain at the peak acceleration as much as its base's step
+/// does. Over 1e-9..1e-2 relative the mismatch falls to a floor and rises again: smaller,
+/// rounding in the simulated error; larger, a step that moves a sample across e = 0 or
+/// s = 0, where the law has a kink (Φ1, sig(e)^a) or a jump (Φ2). With noise s crosses 0
+/// every few samples, and at 5 kHz (the printed gains chatter there) a step of 1e-6 in a
+/// already moves a crossing: the mismatch is then ~1, so the noisy check steps by 1e-7.
+fn fd_step(model: &Seed002, spec: &PfvstaSpec, param: PfvstaParam, relative: f64) -> f64 {
     let peak = model.scan.accel_mps2;
     match param {
-        PfvstaParam::H1PerAccel => 1e-6 * spec.h1.base / peak,
-        PfvstaParam::H2PerAccel => 1e-6 * spec.h2.base / peak,
-        p => 1e-6 * p.get(spec),
+        PfvstaParam::H1PerAccel => relative * spec.h1.base / peak,
+        PfvstaParam::H2PerAccel => relative * spec.h2.base / peak,
+        p => relative * p.get(spec),
+    }
+}
+
+/// Asserts the tangent within 1 % (relative 2-norm over the run) of central differences.
+fn check_against_fd(noise_std_m: f64, relative: f64, params: &[PfvstaParam]) {
+    let model = seed002();
+    let spec = printed(&model);
+    for rate_hz in [10_000.0, 5_000.0] {
+        for &param in params {
+            let step = fd_step(&model, &spec, param, relative) / param.get(&spec);
+            let exp = experiment(rate_hz, noise_std_m, 7);
+            let (tangent, fd) = tangent_and_fd(exp, spec, param, step, EXACT);
+            let d = rel_diff(&tangent, &fd);
+            assert!(
+                d < 1e-2,
+                "{rate_hz} Hz, σ {noise_std_m} m, {}: mismatch {d:e}",
+                param.name()
+            );
+        }
     }
 }
 
 #[test]
 fn sensitivities_match_central_differences_without_noise() {
+    let params: Vec<PfvstaParam> = PfvstaParam::ALL
+        .into_iter()
+        .filter(|&p| p != PfvstaParam::Xi && p != PfvstaParam::K2)
+        .collect();
+    check_against_fd(0.0, 1e-6, &params);
+}
+
+/// The tangent is the derivative of the very run, noise and chattering included.
+#[test]
+fn sensitivities_match_central_differences_with_noise() {
+    use PfvstaParam::*;
+    check_against_fd(1e-8, 1e-7, &[K1, A, H1Base, H2Base]);
+}
+
+/// The tuner's wide secants (δ_s = 1e-3 m/s) are not the derivative of one run (they
+/// differ from it by 80-100 % in 2-norm), but of J smoothed over the noise: the gradient
+/// they give has the sign of J's change over ±10 % of each parameter that matters.
+#[test]
+fn smoothed_cost_gradient_points_downhill_at_both_rates() {
+    use PfvstaParam::*;
     let model = seed002();
     let spec = printed(&model);
+    let cfg = TunerConfig::default();
     for rate_hz in [10_000.0, 5_000.0] {
-        for param in PfvstaParam::ALL
-            .into_iter()
-            .filter(|&p| p != PfvstaParam::Xi && p != PfvstaParam::K2)
-        {
-            let step = fd_step(&model, &spec, param) / param.get(&spec);
-            let (tangent, fd) =
-                tangent_and_fd(experiment(rate_hz, 0.0, 0), spec, param, step, EXACT);
-            let d = rel_diff(&tangent, &fd);
-            assert!(d < 1e-2, "{rate_hz} Hz, {}: mismatch {d:e}", param.name());
+        let tuning = ScanTuning::new(&model, experiment(rate_hz, 1e-8, 7)).unwrap();
+        let sens = tuning
+            .cost_sensitivities(&spec, cfg.smoothing, 0.1)
+            .unwrap();
+        for s in sens.iter().filter(|s| [K1, A, H1Base].contains(&s.param)) {
+            let tangent = s.from_tangent.unwrap();
+            assert_eq!(
+                tangent.signum(),
+                s.finite_difference.signum(),
+                "{rate_hz} Hz, {}: θ∂J/∂θ {tangent:e} from the tangent, {:e} over ±10 %",
+                s.param.name(),
+                s.finite_difference
+            );
         }
     }
 }
