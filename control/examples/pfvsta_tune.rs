@@ -1,7 +1,7 @@
 //! Issue 15: PFVSTA self-tuned on the seed-002 scan (Fig. 6), against its printed gains and
 //! against LVGSTA and FCGSTA with theirs.
 //!
-//! The tuner ([`control::sta::tuning`]) runs the scan with noise seed TUNE_SEED and
+//! The tuner ([`control::sta::tuning`]) runs the scan of `tuning_scan` (its own noise seed) and
 //! minimises J = Σ e² over the scanning phases (e measured); the table is then taken on
 //! the scan of `pfvsta_scan` (noise seed CHECK_SEED, a different noise sample) at several
 //! noise levels, with the true error e = p − r per phase, so no gain is tuned to one phase
@@ -15,12 +15,12 @@ use control::any_law::LawSpec;
 use control::models::seed002;
 use control::scan::ScanPhase;
 use control::seed002_scan::{ScanExperiment, ScanRun};
-use control::sta::tuning::{CostSensitivity, ScanTuning, TunerConfig, Tuning, tuned_params};
+use control::sta::tuning::{
+    CostSensitivity, ScanTuning, TunerConfig, Tuning, tuned_params, tuning_scan,
+};
 use serde_json::json;
 
-/// The noise sample the tuner sees.
-const TUNE_SEED: u64 = 7;
-/// The noise sample of the check (that of `pfvsta_scan`).
+/// The noise sample of the check (that of `pfvsta_scan`; the tuner's is another).
 const CHECK_SEED: u64 = 2;
 /// Noise levels of the check, m.
 const CHECK_NOISE_M: [f64; 3] = [1e-9, 1e-8, 3e-8];
@@ -78,14 +78,18 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let tuning = ScanTuning::new(
         &model,
         ScanExperiment {
-            period_s: 1.0 / args.rate_hz,
             noise_std_m: args.noise_std_m,
-            noise_seed: TUNE_SEED,
-            step_disturbance: true,
+            ..tuning_scan(1.0 / args.rate_hz)
         },
     )?;
     let sens = tuning.cost_sensitivities(&printed, cfg.smoothing, 1e-3)?;
-    let tuned = tuning.tune(printed, &tuned_params(&printed), &cfg, args.iterations)?;
+    let tuned = tuning.tune(
+        printed,
+        &tuned_params(&printed),
+        &cfg,
+        args.iterations,
+        |_| {},
+    )?;
 
     let mut checks = Vec::new();
     for noise in CHECK_NOISE_M {
@@ -131,7 +135,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
             })
             .collect();
         let out = json!({
-            "rate_hz": args.rate_hz, "tune_noise_std_m": args.noise_std_m, "tune_noise_seed": TUNE_SEED,
+            "rate_hz": args.rate_hz, "tune_noise_std_m": args.noise_std_m, "tune_noise_seed": tuning.scan().noise_seed,
             "cost": "J = sum of e_measured^2 over the scanning phases, m^2",
             "sensitivities": sens, "config": cfg, "tuned_params": tuned_params(&printed),
             "printed": printed, "iterations": tuned.iterations,
@@ -162,9 +166,11 @@ fn print_report(
     checks: &[(f64, Vec<(&str, ScanRun)>)],
 ) {
     println!(
-        "PFVSTA self-tuning on the seed-002 scan at {} Hz: tuned with noise σ = {:.0e} m (seed {TUNE_SEED}), \
+        "PFVSTA self-tuning on the seed-002 scan at {} Hz: tuned with noise σ = {:.0e} m (seed {}), \
          J = Σ e_measured² over the scanning phases",
-        args.rate_hz, args.noise_std_m
+        args.rate_hz,
+        args.noise_std_m,
+        tuning_scan(1.0).noise_seed
     );
     println!("\nSensitivity of J at the printed gains, |θ ∂J/∂θ| / J:");
     println!(

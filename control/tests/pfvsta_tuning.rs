@@ -7,7 +7,7 @@ use control::models::{Seed002, seed002};
 use control::scan::ScanPhase;
 use control::seed002_scan::ScanExperiment;
 use control::sta::sensitivity::{PfvstaParam, Signals, Smoothing, sensitivities};
-use control::sta::tuning::{ScanTuning, TunerConfig, tuned_params};
+use control::sta::tuning::{ScanTuning, TunerConfig, tuned_params, tuning_scan};
 
 fn printed(model: &Seed002) -> PfvstaSpec {
     match model.fig6_printed["PFVSTA"] {
@@ -179,11 +179,19 @@ fn tuned_gains_cut_scan_rms_by_a_fifth_at_10_and_5_khz() {
     let spec = printed(&model);
     for rate_hz in [10_000.0, 5_000.0] {
         // Tuned on one noise sample, checked on another (that of examples/pfvsta_scan.rs).
-        let tuning = ScanTuning::new(&model, experiment(rate_hz, 1e-8, 7)).unwrap();
+        let scan = tuning_scan(1.0 / rate_hz);
+        assert_ne!(scan.noise_seed, 2);
+        let tuning = ScanTuning::new(&model, scan).unwrap();
         let tuned = tuning
-            .tune(spec, &tuned_params(&spec), &TunerConfig::default(), 30)
+            .tune(
+                spec,
+                &tuned_params(&spec),
+                &TunerConfig::default(),
+                30,
+                |_| {},
+            )
             .unwrap();
-        let check = ScanTuning::new(&model, experiment(rate_hz, 1e-8, 2)).unwrap();
+        let check = ScanTuning::new(&model, experiment(rate_hz, scan.noise_std_m, 2)).unwrap();
         let scan_rms = |s: &PfvstaSpec| check.run(s).unwrap().phase_stats(ScanPhase::Scan).rms_m;
         let (before, after) = (scan_rms(&spec), scan_rms(&tuned.best));
         assert!(

@@ -9,6 +9,7 @@ mod lease;
 mod live;
 mod measure;
 mod offline;
+mod pfvsta;
 mod plot;
 mod status;
 mod sweep;
@@ -126,6 +127,12 @@ enum Command {
         /// Print the iterations as one JSON object.
         #[arg(long)]
         json: bool,
+        /// The law: ismc, or pfvsta (seed 002's scan, --simulate only).
+        #[arg(long, value_enum, default_value_t = TuneLaw::Ismc)]
+        law: TuneLaw,
+        /// Sample rate of the simulated PFVSTA loop, Hz.
+        #[arg(long, default_value_t = 10_000.0)]
+        rate: f64,
         #[command(flatten)]
         setup: Setup,
     },
@@ -206,6 +213,15 @@ enum Command {
         #[arg(long)]
         skip_damaged: bool,
     },
+}
+
+/// Which law `tune` tunes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum TuneLaw {
+    /// κ, ε of the ISMC (seed 000).
+    Ismc,
+    /// k1, a, h1, h2 of PFVSTA (seed 002), in simulation.
+    Pfvsta,
 }
 
 /// Where the experiments run and what the tuner knows of the law.
@@ -395,9 +411,26 @@ fn run(cli: &Cli) -> Result<(), String> {
             beta,
             from,
             json,
+            law,
+            rate,
             setup,
             commit,
         } => {
+            if *law == TuneLaw::Pfvsta {
+                if !setup.simulate || *commit || from.is_some() {
+                    return Err(
+                        "tune --law pfvsta runs in simulation from the printed gains: \
+                                give --simulate, without --commit or --from"
+                            .into(),
+                    );
+                }
+                return pfvsta::tune(&pfvsta::Options {
+                    iterations: *iterations,
+                    beta: *beta,
+                    rate_hz: *rate,
+                    json: *json,
+                });
+            }
             let opts = TuneOptions {
                 iterations: *iterations,
                 beta: *beta,

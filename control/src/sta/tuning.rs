@@ -338,6 +338,18 @@ impl SelfTuner {
     }
 }
 
+/// The scan the tuner runs at `period_s`: the step on, the noise level of
+/// `examples/pfvsta_scan.rs` (σ = 10 nm) and a noise seed (7) none of the checks uses (they
+/// use 2, the seed of `pfvsta_scan`), so no gain is tuned to the noise sample it is judged on.
+pub fn tuning_scan(period_s: f64) -> ScanExperiment {
+    ScanExperiment {
+        period_s,
+        noise_std_m: 1e-8,
+        noise_seed: 7,
+        step_disturbance: true,
+    }
+}
+
 /// The tuning experiment: the seed-002 scan under `scan`'s conditions, the cost over its
 /// scanning phases and the sensitivities on the nominal plant.
 #[derive(Debug, Clone)]
@@ -441,13 +453,15 @@ impl ScanTuning {
         })
     }
 
-    /// `iterations` experiments of the self-tuning loop from `start`.
+    /// `iterations` experiments of the self-tuning loop from `start`; `on_iteration` sees
+    /// each row as it is made (a progress bar).
     pub fn tune(
         &self,
         start: PfvstaSpec,
         tuned: &[Tuned],
         cfg: &TunerConfig,
         iterations: usize,
+        mut on_iteration: impl FnMut(&Iteration),
     ) -> Result<Tuning, TuningError> {
         let mut tuner = SelfTuner::new(*cfg, tuned.to_vec());
         let params = tuner.params();
@@ -457,6 +471,7 @@ impl ScanTuning {
             let m = self.measure(&spec, &params, cfg.smoothing)?;
             let row = tuner.observe(spec, &m.e_m, m.columns);
             spec = row.next;
+            on_iteration(&row);
             rows.push(row);
         }
         let (best, best_cost) = tuner.best().unwrap_or((start, f64::INFINITY));
