@@ -156,6 +156,7 @@ fn summary(run: &ScanRun) -> serde_json::Value {
     json!({
         "idle": stats(ScanPhase::Idle), "ad": stats(ScanPhase::AccelDecel),
         "scan": stats(ScanPhase::Scan), "bounded": run.is_bounded(),
+        "u_rms": run.u_rms(), "du_rms": run.du_rms(),
     })
 }
 
@@ -213,13 +214,20 @@ fn print_report(
         println!(
             "\nCheck: noise σ = {noise:.0e} m (seed {CHECK_SEED}), step on; true e = p − r, RMS in µm"
         );
-        println!("{:<16} {:>9} {:>9} {:>9}", "law", "idle", "A/D", "scan");
+        println!(
+            "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "law", "idle", "A/D", "scan", "u rms V", "Δu rms V"
+        );
         for (name, run) in rows {
             let cols: String = PHASES
                 .iter()
                 .map(|&p| format!(" {:>9.4}", run.phase_stats(p).rms_m * 1e6))
                 .collect();
-            println!("{name:<16}{cols}");
+            println!(
+                "{name:<16}{cols} {:>9.4} {:>9.4}",
+                run.u_rms(),
+                run.du_rms()
+            );
         }
         let scan = |i: usize| rows[i].1.phase_stats(ScanPhase::Scan).rms_m;
         println!(
