@@ -24,6 +24,9 @@ use serde_json::json;
 const CHECK_SEED: u64 = 2;
 /// Noise levels of the check, m.
 const CHECK_NOISE_M: [f64; 3] = [1e-9, 1e-8, 3e-8];
+/// Relative step of the central differences of J in the sensitivity table. J is rough at
+/// this scale where the loop chatters (h2 at 5 kHz): the column shows it.
+const FD_STEP: f64 = 1e-3;
 const BASELINES: [&str; 2] = ["LVGSTA", "FCGSTA"];
 const PHASES: [ScanPhase; 3] = [ScanPhase::Idle, ScanPhase::AccelDecel, ScanPhase::Scan];
 
@@ -82,7 +85,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
             ..tuning_scan(1.0 / args.rate_hz)
         },
     )?;
-    let sens = tuning.cost_sensitivities(&printed, cfg.smoothing, 1e-3)?;
+    let sens = tuning.cost_sensitivities(&printed, cfg.smoothing, FD_STEP)?;
     let tuned = tuning.tune(
         printed,
         &tuned_params(&printed),
@@ -176,7 +179,7 @@ fn print_report(
     println!("\nSensitivity of J at the printed gains, |θ ∂J/∂θ| / J:");
     println!(
         "{:<14} {:>12} {:>12} {:>12}",
-        "parameter", "θ", "tangent", "finite diff"
+        "parameter", "θ", "tangent", "FD ±0.1 %"
     );
     for s in sens {
         let tangent = s

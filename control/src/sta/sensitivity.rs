@@ -16,9 +16,12 @@
 //!   (its derivative is infinite for 1/2 < a < 1);
 //! - Φ1 at s = 0 (exponent 1/2) and Φ2, which jumps from −1/2 to +1/2 across s = 0: its
 //!   secant is a box of area 1 and width 2δ. Averaged over the noise that makes s cross 0,
-//!   the box has the expected effect of the jump for any δ small against the spread of s,
-//!   so δ trades variance, not bias: tiny δ for checking against finite differences of one
-//!   run, δ near the noise of s for tuning.
+//!   the box has the expected effect of the jump for any δ small against the spread of s.
+//!
+//! So a tiny δ gives the derivative of the very run (checked against finite differences
+//! of the simulation, noise included), and a δ a few times the spread of s the gradient of
+//! J smoothed at the scale of the chattering, which is what a step of several per cent
+//! needs (see [`super::tuning::TunerConfig`]).
 //!
 //! ξ changes the operator's weights, not a coefficient: it has no tangent here (its
 //! sensitivity is taken by finite differences of the simulation, and it is not tuned).

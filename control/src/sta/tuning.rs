@@ -77,7 +77,11 @@ pub struct TunerConfig {
     /// Largest change of a parameter in one undamped step, relative to its scale: J is
     /// rough (the switching and the noise) and the linearised error holds only locally.
     pub max_relative_step: f64,
-    /// The secant widths of the sensitivities.
+    /// The secant widths of the sensitivities. By default δ_s = 1e-3 m/s, about five times
+    /// the RMS of s at the printed gains (1.8e-4 and 1.9e-4 m/s at 10 and 5 kHz): with
+    /// 1e-4 (the derivative of the run, nearly) the tuner stalled at 5 kHz, where the loop
+    /// chatters and J is rough at the scale of a per cent; 1e-3 and 1e-2 reach the same
+    /// gains. δ_e = 1e-9 m, a tenth of the noise σ; 1e-8 gives the same.
     pub smoothing: Smoothing,
 }
 
@@ -538,10 +542,18 @@ pub struct CostSensitivity {
     pub finite_difference: f64,
 }
 
-/// The parameters the tuner moves from `start`, and their bounds: the coefficients that
-/// can change live without touching the fractional operator (ξ is not tuned; a is left at
-/// its printed value, see the sensitivity table of `examples/pfvsta_tune.rs`). Every gain
-/// stays within a factor 100 of its start.
+/// The parameters the tuner moves from `start`, and their bounds. Chosen from |θ ∂J/∂θ|/J
+/// at the printed gains (tangent; `examples/pfvsta_tune.rs`, 10 kHz / 5 kHz): a 4.4 / 14,
+/// k1 0.48 / 1.6, h1.base 0.51 / 1.6; k2 below 1e-6 (it weighs e|e| with e in m) and the
+/// slopes in |r̈| below 1e-4 (|r̈| ≠ 0 only in the A/D phases, outside the window): not
+/// tuned. ξ moves J as much as k1 (1.4 / 18 by finite differences) but sets the fractional
+/// operator's weights, which cannot change live: not tuned. h2.base (8e-4 / 5e-3) is tuned
+/// all the same: it is the integral gain that rejects the step, and it moves once k1 and
+/// a have (20 → 12 at 5 kHz). The gains stay within a factor 100 of their start; at
+/// 10 kHz the tuner presses k1 against that bound (with 1e4, k1 reaches 1.6e4 in 50
+/// experiments for 4 % more scan RMS; at 5 kHz it stops inside, at 4.5e3). a stays in
+/// [0.2, 1] (the law takes (0, 1]); J rises steeply towards both ends (×1e6 at a = 0.25 at
+/// 5 kHz), so the accept test turns such steps back.
 pub fn tuned_params(start: &PfvstaSpec) -> Vec<Tuned> {
     [
         (PfvstaParam::K1, 1.0, 0.0, 100.0 * start.k1.max(1.0)),
