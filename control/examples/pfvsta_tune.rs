@@ -208,8 +208,15 @@ fn print_report(
             gains(&it.tried)
         );
     }
+    if let Some(first) = tuned.iterations.first() {
+        println!(
+            "\nprinted: {}  J = {:.4e} m²",
+            gains(&first.tried),
+            first.cost
+        );
+    }
     println!(
-        "\nbest: {}  J = {:.4e} m²",
+        "tuned:   {}  J = {:.4e} m²",
         gains(&tuned.best),
         tuned.best_cost
     );
