@@ -471,35 +471,51 @@ fn ethercat_link_down_mid_move_faults_in_the_configured_cycles_and_recovers_afte
     let _rt = realtime_turn();
     let axis = axis("ecat-link");
     let (ns, _drive, stack) = enabled_stack(&axis);
-    command_ok(&axis, &["move", "--to", "0.2"]);
-    std::thread::sleep(Duration::from_millis(100));
-    let before = status(&axis, Duration::from_secs(5))["cycle"]
-        .as_u64()
-        .unwrap();
-    ns.link(false);
-    let st = wait_status(&axis, Duration::from_secs(5), "the fault", |s| {
-        s["state"] == "faulted"
-    });
-    assert_eq!(st["last_fault"], "fieldbus fault", "{st}");
-    let after = st["fault_cycle"].as_u64().unwrap() - before;
-    // The watchdog's cycles, plus the few between reading the cycle and the link going down.
-    assert!(
-        after > u64::from(MAX_BAD_CYCLES) && after < u64::from(MAX_BAD_CYCLES) + 2500,
-        "faulted {after} cycles after the link went down: {st}"
-    );
-    ns.link(true);
-    // The drive's watchdog took it out of Op; the adapter brings it back once frames flow.
-    wait_log(&stack.adapter, "bus: back after", Duration::from_secs(5));
-    command_ok(&axis, &["reset"]);
-    command_ok(&axis, &["enable"]);
-    wait_status(&axis, Duration::from_secs(5), "enabled again", |s| {
-        s["state"] == "enabled"
-    });
+    // Twice: the second recovery starts from a bus that has been through one.
+    for (round, target) in [(1, 0.2), (2, 0.0)] {
+        command_ok(&axis, &["move", "--to", &target.to_string()]);
+        std::thread::sleep(Duration::from_millis(100));
+        let before = status(&axis, Duration::from_secs(5))["cycle"]
+            .as_u64()
+            .unwrap();
+        ns.link(false);
+        let st = wait_status(&axis, Duration::from_secs(5), "the fault", |s| {
+            s["state"] == "faulted"
+        });
+        assert_eq!(st["last_fault"], "fieldbus fault", "{st}");
+        let after = st["fault_cycle"].as_u64().unwrap() - before;
+        // The watchdog's cycles, plus the few between reading the cycle and the link going down.
+        assert!(
+            after > u64::from(MAX_BAD_CYCLES) && after < u64::from(MAX_BAD_CYCLES) + 2500,
+            "round {round}: faulted {after} cycles after the link went down: {st}"
+        );
+        ns.link(true);
+        // The drive's watchdog took it out of Op; the adapter brings it back once frames flow.
+        let backs = |log: &str| log.matches("bus: back after").count();
+        let t0 = std::time::Instant::now();
+        while backs(&stack.adapter.log_text()) < round {
+            assert!(
+                t0.elapsed() < Duration::from_secs(5),
+                "round {round}: no 'bus: back'"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        command_ok(&axis, &["reset"]);
+        command_ok(&axis, &["enable"]);
+        let st = wait_status(&axis, Duration::from_secs(5), "enabled again", |s| {
+            s["state"] == "enabled"
+        });
+        assert_eq!(
+            st["loop_allocations"], 0,
+            "round {round}: the loop allocated through a link-down: {st}"
+        );
+    }
     let log = stack.stop(&axis);
     assert!(
         count_before(&log, "lost frames") > u64::from(MAX_BAD_CYCLES),
         "{log}"
     );
+    assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
 }
 
 #[test]
