@@ -272,19 +272,6 @@ impl AnyLaw {
             AnyLaw::Sta(_) | AnyLaw::Vgpid(_) => None,
         }
     }
-
-    /// Sets the ISMC gains; refused for a law that has none.
-    pub fn set_ismc_gains(&mut self, gains: IsmcGains) -> Result<(), GainsError> {
-        match self {
-            AnyLaw::Ismc(l) => {
-                l.set_gains(gains);
-                Ok(())
-            }
-            AnyLaw::Sta(_) | AnyLaw::Vgpid(_) => {
-                Err(GainsError("this law has no ISMC gains (kappa, eps)".into()))
-            }
-        }
-    }
 }
 
 impl Law for AnyLaw {

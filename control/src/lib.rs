@@ -12,6 +12,7 @@ pub mod guard;
 pub mod ident;
 pub mod ismc;
 pub mod law;
+pub mod law_params;
 pub mod lti;
 pub mod models;
 pub mod noise;

@@ -2,7 +2,6 @@
 //! refusing the ISMC gain calls.
 
 use control::any_law::{AnyLaw, LawSpec};
-use control::ismc::IsmcGains;
 
 #[test]
 fn pfvsta_spec_parses_from_tagged_json_and_builds() {
@@ -43,15 +42,14 @@ fn sta_and_vgpid_laws_refuse_ismc_gains() {
     let cg = r#"{"law":"cgsta","k2":1200,"h1":1500,"h2":80}"#;
     let pid = r#"{"law":"vgpid","kp":1.2e6,"ki":8e6,"kd":3e3,"dkp_ad":5e5,"dkp_other":2e5}"#;
     for text in [cg, pid] {
-        let mut law = serde_json::from_str::<LawSpec>(text)
+        let law = serde_json::from_str::<LawSpec>(text)
             .unwrap()
             .build(1e-4, None)
             .unwrap();
         assert!(law.ismc_gains().is_none());
-        assert!(
-            law.set_ismc_gains(IsmcGains::new(100.0, 0.005).unwrap())
-                .is_err()
-        );
+        assert!(law.params().ismc().is_none());
+        let e = law.params().with("kappa", 100.0).unwrap_err();
+        assert!(e.0.contains("no parameter \"kappa\""), "{e}");
     }
 }
 

@@ -18,7 +18,7 @@ pub use wire_enum::UnknownValue;
 pub use services::{AxisPorts, IpcError, Topic};
 
 /// Version of the wire protocol: bumped whenever a message or a service's meaning changes.
-pub const PROTOCOL_VERSION: u32 = 7;
+pub const PROTOCOL_VERSION: u32 = 8;
 
 /// Longest axis name, bytes.
 pub const MAX_AXIS_LEN: usize = 32;
@@ -566,20 +566,95 @@ pub struct ControlReply {
     pub message: [u8; 120],
 }
 
+/// The most parameters a law has on the wire (PFVSTA's eight).
+pub const MAX_PARAMS: usize = 8;
+
+/// A law's parameters by name: `count` values, named in order by the comma-separated
+/// `names` (names rather than places, so that a client needs no table of a law's gains and
+/// a mistyped one is refused by the law that owns the names).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ParamSet {
+    /// The [`LawKind`] they are of (0: none stated; a request's are the daemon's law's).
+    pub law: u32,
+    /// Values given.
+    pub count: u32,
+    /// The values, in the order of `names`.
+    pub values: [f64; MAX_PARAMS],
+    /// The names, comma-separated, NUL-padded.
+    pub names: [u8; 128],
+}
+
+impl ParamSet {
+    /// No parameters.
+    pub const EMPTY: Self = Self {
+        law: 0,
+        count: 0,
+        values: [0.0; MAX_PARAMS],
+        names: [0; 128],
+    };
+
+    /// The set of `pairs` of law `law` (0: none stated).
+    pub fn of<'a>(
+        law: u32,
+        pairs: impl IntoIterator<Item = (&'a str, f64)>,
+    ) -> Result<Self, String> {
+        let mut set = Self { law, ..Self::EMPTY };
+        let mut text = String::new();
+        for (name, value) in pairs {
+            if name.is_empty()
+                || name.len() > 31
+                || !name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_')
+            {
+                return Err(format!(
+                    "{name:?} is not a parameter name (1-31 letters, digits, '_')"
+                ));
+            }
+            if set.count as usize == MAX_PARAMS || text.len() + name.len() + 1 > set.names.len() {
+                return Err(format!(
+                    "more parameters than a request holds ({MAX_PARAMS})"
+                ));
+            }
+            if !text.is_empty() {
+                text.push(',');
+            }
+            text.push_str(name);
+            set.values[set.count as usize] = value;
+            set.count += 1;
+        }
+        put_str(&mut set.names, &text);
+        Ok(set)
+    }
+
+    /// Name and value of each parameter.
+    pub fn iter(&self) -> impl Iterator<Item = (&str, f64)> {
+        get_str(&self.names)
+            .split(',')
+            .filter(|n| !n.is_empty())
+            .zip(self.values.iter().copied())
+            .take(self.count as usize)
+    }
+
+    /// The value of `name`.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        self.iter().find(|(n, _)| *n == name).map(|(_, v)| v)
+    }
+}
+
 wire_enum! {
     /// What a gains request asks for.
     pub enum GainsOp {
         /// Report the gains in force.
         Get = 0 => "get",
-        /// Commit κ, ε: in force at the next cycle boundary, persisted, in the history.
+        /// Commit parameters: in force at the next cycle boundary, persisted, in the history.
         Set = 1 => "set",
-        /// Put κ, ε on trial for `lease_ms`: provisional, withdrawn unless renewed.
+        /// Put parameters on trial for `lease_ms`: provisional, withdrawn unless renewed.
         Try = 2 => "try",
         /// Extend the trial in force by `lease_ms` from now.
         Renew = 3 => "renew",
         /// End the trial in force: back to the committed gains.
         Release = 4 => "release",
-        /// Offer κ, ε with the cost a tuning session measured, for a later `Commit`.
+        /// Offer parameters with the cost a tuning session measured, for a later `Commit`.
         Offer = 5 => "offer",
         /// Commit the gains last offered.
         Commit = 6 => "commit",
@@ -591,7 +666,7 @@ wire_enum! {
     }
 }
 
-/// A request to the daemon's gains service (the ISMC gains κ, ε).
+/// A request to the daemon's gains service: the named parameters of its law.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct GainsRequest {
@@ -603,10 +678,9 @@ pub struct GainsRequest {
     pub protocol: u32,
     /// [`GainsOp`].
     pub op: u32,
-    /// κ, N (set, try, offer).
-    pub kappa: f64,
-    /// ε, m/s (set, try, offer).
-    pub eps: f64,
+    /// The parameters to change by name (set, try, offer); the others keep the values in
+    /// force.
+    pub params: ParamSet,
     /// [`gains_flags`].
     pub flags: u32,
     /// The lease of a try or a renewal, ms.
@@ -634,8 +708,7 @@ impl GainsRequest {
             timestamp_ns: servo_rt::now_ns(),
             protocol: PROTOCOL_VERSION,
             op: GainsOp::Get as u32,
-            kappa: 0.0,
-            eps: 0.0,
+            params: ParamSet::EMPTY,
             flags: 0,
             lease_ms: 0,
             cost: f64::NAN,
@@ -644,12 +717,11 @@ impl GainsRequest {
         }
     }
 
-    /// A request of `op` with κ and ε.
-    pub fn with_gains(op: GainsOp, kappa: f64, eps: f64) -> Self {
+    /// A request of `op` with `params`.
+    pub fn with_params(op: GainsOp, params: ParamSet) -> Self {
         Self {
             op: op as u32,
-            kappa,
-            eps,
+            params,
             ..Self::get()
         }
     }
@@ -662,16 +734,16 @@ impl GainsRequest {
         }
     }
 
-    /// To commit κ and ε.
-    pub fn set(kappa: f64, eps: f64) -> Self {
-        Self::with_gains(GainsOp::Set, kappa, eps)
+    /// To commit `params`.
+    pub fn set(params: ParamSet) -> Self {
+        Self::with_params(GainsOp::Set, params)
     }
 
-    /// To put κ and ε on trial for `lease_ms`.
-    pub fn trial(kappa: f64, eps: f64, lease_ms: u32) -> Self {
+    /// To put `params` on trial for `lease_ms`.
+    pub fn trial(params: ParamSet, lease_ms: u32) -> Self {
         Self {
             lease_ms,
-            ..Self::with_gains(GainsOp::Try, kappa, eps)
+            ..Self::with_params(GainsOp::Try, params)
         }
     }
 
@@ -696,10 +768,8 @@ impl GainsRequest {
 pub struct GainsRecord {
     /// The version the gains ran under.
     pub version: u64,
-    /// κ, N.
-    pub kappa: f64,
-    /// ε, m/s.
-    pub eps: f64,
+    /// The law's parameters.
+    pub params: ParamSet,
     /// J a tuning session measured them at, m² (NaN: none).
     pub cost: f64,
     /// When they were committed, ns since the Unix epoch.
@@ -729,10 +799,8 @@ pub struct GainsReply {
     pub version: u64,
     /// First cycle computed with this version.
     pub effective_cycle: u64,
-    /// κ in force, N.
-    pub kappa: f64,
-    /// ε in force, m/s.
-    pub eps: f64,
+    /// The parameters in force (every one of the law's).
+    pub params: ParamSet,
     /// Version of the committed gains.
     pub committed_version: u64,
     /// 1 while the gains in force are on trial.
@@ -792,5 +860,17 @@ mod tests {
         assert_eq!(std::mem::size_of::<EncoderSample>(), 40);
         assert_eq!(std::mem::size_of::<ActuatorCommand>(), 32);
         assert_eq!(std::mem::size_of::<TraceSample>(), 136);
+        assert_eq!(std::mem::size_of::<ParamSet>(), 200);
+    }
+
+    #[test]
+    fn parameter_sets_keep_names_and_values_and_refuse_what_does_not_fit() {
+        let set = ParamSet::of(5, [("h1_base", 60.0), ("k1", -0.0)]).unwrap();
+        let got: Vec<_> = set.iter().collect();
+        assert_eq!(got, [("h1_base", 60.0), ("k1", -0.0)]);
+        assert_eq!((set.get("k1"), set.get("k2")), (Some(-0.0), None));
+        assert!(ParamSet::of(0, [("a,b", 1.0)]).is_err());
+        assert!(ParamSet::of(0, (0..9).map(|_| ("x", 1.0))).is_err());
+        assert_eq!(ParamSet::EMPTY.iter().count(), 0);
     }
 }

@@ -16,8 +16,8 @@
 use std::io::Write;
 
 use ipc_types::{
-    ActuatorCommand, DurationStats, EncoderSample, GainsRecord, GainsReply, SetpointSample,
-    StatusSample, TraceSample,
+    ActuatorCommand, DurationStats, EncoderSample, GainsRecord, GainsReply, ParamSet,
+    SetpointSample, StatusSample, TraceSample,
 };
 use serde_json::{Map, Value, json};
 
@@ -94,6 +94,30 @@ impl<const N: usize> Field for [u8; N] {
         let mut field = [0u8; N];
         ipc_types::put_str(&mut field, v.as_str()?);
         Some(field)
+    }
+}
+
+impl<const N: usize> Field for [f64; N] {
+    fn write(&self, out: &mut Vec<u8>) {
+        out.push(b'[');
+        for (i, x) in self.iter().enumerate() {
+            if i > 0 {
+                out.push(b',');
+            }
+            x.write(out);
+        }
+        out.push(b']');
+    }
+    fn schema() -> Value {
+        json!({"type": "array", "items": f64::schema(), "minItems": N, "maxItems": N})
+    }
+    fn read(v: &Value) -> Option<Self> {
+        let a = v.as_array().filter(|a| a.len() == N)?;
+        let mut out = [0.0; N];
+        for (o, x) in out.iter_mut().zip(a) {
+            *o = f64::read(x)?;
+        }
+        Some(out)
     }
 }
 
@@ -178,6 +202,12 @@ json_struct!(TraceSample {
     command_delay_ns,
     u_exc_n,
 });
+json_struct!(ParamSet {
+    law,
+    count,
+    values,
+    names,
+});
 json_struct!(GainsReply {
     cycle,
     timestamp_ns,
@@ -185,8 +215,7 @@ json_struct!(GainsReply {
     accepted,
     version,
     effective_cycle,
-    kappa,
-    eps,
+    params,
     committed_version,
     trial,
     entries,
@@ -195,8 +224,7 @@ json_struct!(GainsReply {
 });
 json_struct!(GainsRecord {
     version,
-    kappa,
-    eps,
+    params,
     cost,
     unix_time_ns,
     past_limit,

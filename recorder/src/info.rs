@@ -79,10 +79,9 @@ pub struct GainsValues {
     pub version: u64,
     /// First cycle computed with them.
     pub effective_cycle: u64,
-    /// κ, N.
-    pub kappa: f64,
-    /// ε, m/s.
-    pub eps: f64,
+    /// The law's parameters by name (`kappa`, `eps` for ISMC).
+    #[serde(flatten)]
+    pub params: std::collections::BTreeMap<String, f64>,
 }
 
 /// Where a cut-off file stops.
@@ -190,8 +189,7 @@ fn note_gains(fi: &mut FileInfo, g: &GainsReply) {
         fi.gains.push(GainsValues {
             version: g.version,
             effective_cycle: g.effective_cycle,
-            kappa: g.kappa,
-            eps: g.eps,
+            params: g.params.iter().map(|(n, v)| (n.to_string(), v)).collect(),
         });
     }
 }
@@ -375,9 +373,12 @@ fn render_gains(fi: &FileInfo, line: &mut impl FnMut(String)) {
         }
     }
     for g in &fi.gains {
+        let params: Vec<String> = g.params.iter().map(|(n, v)| format!("{n} {v}")).collect();
         line(format!(
-            "  version {}: kappa {} N, eps {} m/s, from cycle {}",
-            g.version, g.kappa, g.eps, g.effective_cycle
+            "  version {}: {}, from cycle {}",
+            g.version,
+            params.join(" "),
+            g.effective_cycle
         ));
     }
 }

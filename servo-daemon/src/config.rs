@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use control::any_law::{AnyLaw, LawSpec};
 use control::guard::GuardLimits;
 use control::ismc::IsmcGains;
+use control::law_params::{CheckedParams, LawParams};
 use control::models::StageModelFile;
 use control::profile::MoveLimits;
 use control::scan::{ScanProfile, ScanSpec};
@@ -188,8 +189,9 @@ pub struct LimitsSection {
     pub command_n: f64,
 }
 
-/// The envelope live gain updates must stay in (ISMC: κ and ε).
-#[derive(Debug, Clone, Copy, Deserialize)]
+/// The envelope live gain updates must stay in: ISMC's κ and ε by their own keys, any other
+/// law's parameters by `ranges`.
+#[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GainEnvelope {
     /// Smallest κ, N.
@@ -210,6 +212,11 @@ pub struct GainEnvelope {
     /// The limit of the model, N·s/m, computed at load (not a key of the file).
     #[serde(skip)]
     pub kappa_over_eps_limit: Option<f64>,
+    /// `[gain_envelope.ranges]`: `name = [min, max]` for a parameter of a law other than
+    /// ISMC (`h1_base = [0.0, 500.0]`). A parameter without a range keeps its configured
+    /// value.
+    #[serde(default)]
+    pub ranges: BTreeMap<String, [f64; 2]>,
 }
 
 /// Fig. 5's tuning region (κ ≤ 150 N, ε ≥ 0.001 m/s) reaches 6.5× the seed-000 limit, and the
@@ -279,7 +286,7 @@ impl StabilityBound {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{why}")]
 pub struct GainsRefused {
-    /// The gain at fault (`kappa` or `eps`).
+    /// The parameter at fault (`kappa`, `h1_base`).
     pub key: &'static str,
     /// Why.
     pub why: String,
@@ -388,6 +395,97 @@ impl GainEnvelope {
         Ok(gains)
     }
 
+    /// The one check of a law's parameters, at load and for every live update: ISMC's by
+    /// [`GainEnvelope::check`]; any other law's by its own rules ([`AnyLaw::check`]: a
+    /// parameter fixed while it runs keeps its configured value), then `ranges` (a parameter
+    /// without one keeps its configured value too).
+    pub fn check_params(
+        &self,
+        configured: &AnyLaw,
+        params: LawParams,
+        bound: StabilityBound,
+    ) -> Result<CheckedParams, GainsRefused> {
+        if let (Some(kappa), Some(eps)) = (params.get("kappa"), params.get("eps")) {
+            self.check(kappa, eps, bound)?;
+        }
+        let checked = configured.check(params).map_err(|e| GainsRefused {
+            key: e.name,
+            why: e.why.to_string(),
+            past_bound: false,
+        })?;
+        if configured.ismc_gains().is_some() {
+            return Ok(checked);
+        }
+        let was = configured.params();
+        for ((p, v), (_, v0)) in params.iter().zip(was.iter()) {
+            let refuse = |why| {
+                Err(GainsRefused {
+                    key: p.name,
+                    why,
+                    past_bound: false,
+                })
+            };
+            match self.ranges.get(p.name) {
+                Some(&[min, max]) if !(min..=max).contains(&v) => {
+                    return refuse(format!(
+                        "{} {} is outside the gain envelope [{}, {}]",
+                        p.name,
+                        short(v),
+                        short(min),
+                        short(max)
+                    ));
+                }
+                None if v.to_bits() != v0.to_bits() => {
+                    return refuse(format!(
+                        "{} has no range in gain_envelope.ranges: it stays at its configured {}",
+                        p.name,
+                        short(v0)
+                    ));
+                }
+                _ => {}
+            }
+        }
+        Ok(checked)
+    }
+
+    /// The ranges against the law: each names a parameter that may change live, is an
+    /// interval, and holds the configured value.
+    fn check_ranges(&self, law: &AnyLaw) -> Result<(), (String, String)> {
+        let params = law.params();
+        for (name, &[min, max]) in &self.ranges {
+            let key = format!("gain_envelope.ranges.{name}");
+            let Some((p, v)) = params.iter().find(|(p, _)| p.name == name) else {
+                let names: Vec<_> = params.iter().map(|(p, _)| p.name).collect();
+                return Err((
+                    key,
+                    format!("not a parameter of this law ({})", names.join(", ")),
+                ));
+            };
+            if law.ismc_gains().is_some() {
+                return Err((
+                    key,
+                    "ISMC's envelope is kappa_min, kappa_max, eps_min and eps_max".into(),
+                ));
+            }
+            if let Some(why) = p.fixed {
+                return Err((key, format!("{why}; it has no envelope")));
+            }
+            if !(min.is_finite() && max.is_finite() && min <= max) {
+                return Err((
+                    key,
+                    format!("needs [min, max], finite, min <= max, got [{min}, {max}]"),
+                ));
+            }
+            if !(min..=max).contains(&v) {
+                return Err((
+                    key,
+                    format!("the configured {name} {} is outside it", short(v)),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// The largest κ/ε taken without an override, N·s/m (none without a model).
     pub fn kappa_over_eps_max(&self) -> Option<f64> {
         self.kappa_over_eps_limit
@@ -410,6 +508,7 @@ impl Default for GainEnvelope {
             eps_max: 1e3,
             kappa_over_eps_margin: default_limit_margin(),
             kappa_over_eps_limit: None,
+            ranges: BTreeMap::new(),
         }
     }
 }
@@ -611,6 +710,9 @@ pub fn parse(text: &str, shown: &str, dir: &Path) -> Result<Config, ConfigError>
             (law, law_kind(other), LawMode::None, period_s, None)
         }
     };
+    file.gain_envelope
+        .check_ranges(&law)
+        .map_err(|(key, why)| bad(&key, why))?;
     let rt = &file.realtime;
     if let Some(p) = rt.priority {
         if !(1..=99).contains(&p) {
@@ -857,6 +959,84 @@ mod tests {
         assert!(e.starts_with("test.toml: gain_envelope: "), "{e}");
     }
 
+    fn linear() -> String {
+        std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../deploy/config/linear-pfvsta.servo.toml"
+        ))
+        .expect("the shipped config")
+    }
+
+    #[test]
+    fn a_laws_ranges_must_name_its_live_parameters_and_hold_the_configured_values() {
+        let cfg = parse_text(&linear()).unwrap();
+        assert_eq!(cfg.file.gain_envelope.ranges.len(), 4);
+        for (from, to, why) in [
+            (
+                "h1_base = [0.0, 500.0]",
+                "h1_base = [50.0, 500.0]",
+                "gain_envelope.ranges.h1_base: the configured h1_base 40 is outside it",
+            ),
+            (
+                "h1_base = [0.0, 500.0]",
+                "k1 = [0.0, 500.0]",
+                "gain_envelope.ranges.k1: k1 is fixed when the sliding surface is built",
+            ),
+            (
+                "h1_base = [0.0, 500.0]",
+                "kappa = [0.0, 500.0]",
+                "gain_envelope.ranges.kappa: not a parameter of this law",
+            ),
+            (
+                "h1_base = [0.0, 500.0]",
+                "h1_base = [500.0, 0.0]",
+                "needs [min, max]",
+            ),
+        ] {
+            let e = parse_text(&linear().replace(from, to))
+                .unwrap_err()
+                .to_string();
+            assert!(e.starts_with(&format!("test.toml: {why}")), "{e}");
+        }
+        let ismc = shipped() + "\n[gain_envelope.ranges]\nkappa = [0.0, 100.0]\n";
+        let e = parse_text(&ismc).unwrap_err().to_string();
+        assert!(e.contains("ISMC's envelope is kappa_min"), "{e}");
+    }
+
+    #[test]
+    fn a_live_parameter_is_checked_against_its_range_and_one_without_keeps_its_value() {
+        let text = linear().replace("h2_base = [0.0, 500.0]\n", "");
+        let cfg = parse_text(&text).unwrap();
+        let env = &cfg.file.gain_envelope;
+        let set = |name, v| cfg.law.params().with(name, v).unwrap();
+        let ok = env.check_params(&cfg.law, set("h1_base", 60.0), StabilityBound::Enforce);
+        assert_eq!(ok.unwrap().params().get("h1_base"), Some(60.0));
+        let e = env
+            .check_params(&cfg.law, set("h1_base", 900.0), StabilityBound::Enforce)
+            .unwrap_err();
+        assert_eq!(
+            (e.key, e.why.as_str()),
+            (
+                "h1_base",
+                "h1_base 900 is outside the gain envelope [0, 500]"
+            )
+        );
+        let e = env
+            .check_params(&cfg.law, set("h2_base", 30.0), StabilityBound::Enforce)
+            .unwrap_err();
+        assert!(
+            e.why
+                .contains("no range in gain_envelope.ranges: it stays at its configured 20"),
+            "{}",
+            e.why
+        );
+        let e = env
+            .check_params(&cfg.law, set("xi", 0.6), StabilityBound::Enforce)
+            .unwrap_err();
+        assert_eq!(e.key, "xi");
+        assert!(e.reply().len() <= 120, "{}", e.reply());
+    }
+
     #[test]
     fn configured_gains_outside_the_envelope_name_the_gain() {
         let text = shipped().replacen("kappa = ", "kappa = 1e6 #", 1);
@@ -911,7 +1091,7 @@ mod tests {
             eps_min: 1e-12,
             kappa_over_eps_margin: 7.5,
             kappa_over_eps_limit: Some(1e9),
-            ..env
+            ..env.clone()
         };
         let e = wide
             .check(500.0, 1e-8, StabilityBound::Enforce)

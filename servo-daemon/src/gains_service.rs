@@ -1,17 +1,20 @@
-//! The gains service, on the control plane: committed gains (set, commit of an offer,
+//! The gains service, on the control plane: the named parameters of the law (any law's:
+//! `control::law_params`). Committed gains (set, commit of an offer,
 //! rollback; persisted in the [`GainsStore`] before the loop takes them), trial gains under
 //! a lease (try, renew, release), the history, and the one line per change for the log.
 //! It owns the version numbers; the loop owns the gains in force.
 
 use std::sync::atomic::Ordering;
 
-use control::ismc::IsmcGains;
+use control::any_law::AnyLaw;
+use control::law_params::{CheckedParams, LawParams};
 use ipc_types::{
-    GainsOp, GainsRecord, GainsReply, GainsRequest, PROTOCOL_VERSION, gains_flags, get_str, put_str,
+    GainsOp, GainsRecord, GainsReply, GainsRequest, LawKind, PROTOCOL_VERSION, ParamSet,
+    gains_flags, get_str, put_str,
 };
 use tracing::{info, warn};
 
-use crate::config::{GainEnvelope, StabilityBound};
+use crate::config::{GainEnvelope, GainsRefused, StabilityBound};
 use crate::control_plane::submit;
 use crate::gains_store::{GainsEntry, GainsStore, unix_time_ns};
 use crate::shared::{Ack, GainsInForce, LoopReply, LoopRequest, Shared};
@@ -19,7 +22,7 @@ use crate::shared::{Ack, GainsInForce, LoopReply, LoopRequest, Shared};
 /// Gains a tuning session offered, for a later commit.
 #[derive(Debug, Clone, PartialEq)]
 struct Offer {
-    gains: IsmcGains,
+    gains: CheckedParams,
     cost_m2: Option<f64>,
     tool: String,
     past_limit: bool,
@@ -31,8 +34,11 @@ pub struct GainsService {
     /// The longest lease, ms.
     lease_max_ms: u32,
     store: GainsStore,
-    /// The config's gains: version 0, what `rollback --to 0` goes back to.
-    configured: Option<IsmcGains>,
+    /// The config's law, at rest: its parameters are version 0 (what `rollback --to 0` goes
+    /// back to), its rules check every change.
+    configured: AnyLaw,
+    /// Which law, on every parameter set the service sends.
+    law_kind: LawKind,
     offer: Option<Offer>,
     /// The next version to give out (trials take one too).
     next_version: u64,
@@ -42,12 +48,13 @@ pub struct GainsService {
 type Answer = Result<(Option<GainsInForce>, String), (Option<GainsInForce>, String)>;
 
 impl GainsService {
-    /// Over `store`, for a law whose configured gains are `configured` (none: not ISMC).
+    /// Over `store`, for the law `configured` of kind `law_kind`, as the config built it.
     pub fn new(
         envelope: GainEnvelope,
         lease_max_ms: u32,
         store: GainsStore,
-        configured: Option<IsmcGains>,
+        configured: AnyLaw,
+        law_kind: LawKind,
     ) -> Self {
         let next_version = store.next_version();
         Self {
@@ -55,6 +62,7 @@ impl GainsService {
             lease_max_ms,
             store,
             configured,
+            law_kind,
             offer: None,
             next_version,
         }
@@ -65,9 +73,6 @@ impl GainsService {
         let op = GainsOp::try_from(req.op);
         let answer = match op {
             Err(e) => Err((None, e.to_string())),
-            Ok(_) if self.configured.is_none() => {
-                Err((None, "this law has no kappa/eps gains".into()))
-            }
             Ok(op) => self.answer(op, req, shared, seq),
         };
         let (accepted, (g, msg)) = match answer {
@@ -80,14 +85,14 @@ impl GainsService {
                 .ok()
                 .map(|r| r.gains)
         });
-        let mut reply = reply(shared, accepted, g, &msg);
+        let mut reply = reply(shared, self.law_kind, accepted, g, &msg);
         if op == Ok(GainsOp::History) {
             reply.entries = self.store.history().len() as u32;
             if let Some(e) = usize::try_from(req.version)
                 .ok()
                 .and_then(|i| self.store.history().get(i))
             {
-                reply.entry = record(e);
+                reply.entry = record(e, self.law_kind);
             }
         }
         reply
@@ -108,7 +113,7 @@ impl GainsService {
         match op {
             GainsOp::Get | GainsOp::History => Ok((None, "ok".into())),
             GainsOp::Set => {
-                let (gains, past_limit) = self.checked(req)?;
+                let (gains, past_limit) = self.checked(req, shared, seq)?;
                 self.commit(shared, seq, gains, None, tool, past_limit)
             }
             GainsOp::Commit => {
@@ -120,12 +125,11 @@ impl GainsService {
             }
             GainsOp::Rollback => self.rollback(req.version, shared, seq, tool),
             GainsOp::Offer => {
-                let (gains, past_limit) = self.checked(req)?;
+                let (gains, past_limit) = self.checked(req, shared, seq)?;
                 let cost_m2 = req.cost.is_finite().then_some(req.cost);
                 let msg = format!(
-                    "offered kappa {} eps {} (J {:?}); `gains commit` commits them",
-                    gains.kappa(),
-                    gains.eps(),
+                    "offered {} (J {:?}); `gains commit` commits them",
+                    show(gains.params()),
                     cost_m2
                 );
                 self.offer = Some(Offer {
@@ -137,7 +141,7 @@ impl GainsService {
                 Ok((None, msg))
             }
             GainsOp::Try => {
-                let (gains, _) = self.checked(req)?;
+                let (gains, _) = self.checked(req, shared, seq)?;
                 let until = self.lease_end(req.lease_ms)?;
                 let version = self.take_version();
                 let r = apply(
@@ -150,9 +154,8 @@ impl GainsService {
                     },
                 )?;
                 let msg = format!(
-                    "trial v{version}: kappa {} eps {} from cycle {} for {} ms unless renewed (committed v{})",
-                    gains.kappa(),
-                    gains.eps(),
+                    "trial v{version}: {} from cycle {} for {} ms unless renewed (committed v{})",
+                    show(gains.params()),
                     r.cycle,
                     req.lease_ms,
                     r.gains.committed_version
@@ -181,19 +184,54 @@ impl GainsService {
         }
     }
 
-    /// The request's gains against the envelope, and whether they are past the bound.
+    /// The request's parameters over those in force, checked against the envelope, and
+    /// whether they are past the bound.
     fn checked(
         &self,
         req: &GainsRequest,
-    ) -> Result<(IsmcGains, bool), (Option<GainsInForce>, String)> {
+        shared: &Shared,
+        seq: &mut u64,
+    ) -> Result<(CheckedParams, bool), (Option<GainsInForce>, String)> {
+        let refused = |why: String| {
+            let why = GainsRefused {
+                key: "",
+                why,
+                past_bound: false,
+            };
+            warn!("gains refused: {why}");
+            (None, why.reply())
+        };
+        if req.params.law != 0 && req.params.law != self.law_kind as u32 {
+            return Err(refused(format!(
+                "these are {}'s parameters; this daemon runs {}",
+                LawKind::name_of(req.params.law),
+                self.law_kind
+            )));
+        }
+        if req.params.count == 0 {
+            return Err(refused("no parameters given".into()));
+        }
+        let in_force = submit(shared, seq, LoopRequest::GetGains)
+            .map_err(|why| (None, why.to_string()))?
+            .gains
+            .params;
+        let params = req
+            .params
+            .iter()
+            .try_fold(in_force, |p, (name, v)| p.with(name, v))
+            .map_err(|e| refused(e.to_string()))?;
         let bound = StabilityBound::overridden(req.flags & gains_flags::PAST_STABILITY_LIMIT != 0);
-        match self.envelope.check(req.kappa, req.eps, bound) {
-            Ok(g) => Ok((g, self.envelope.past_bound(&g))),
+        match self.envelope.check_params(&self.configured, params, bound) {
+            Ok(g) => Ok((g, self.past_bound(g.params()))),
             Err(why) => {
                 warn!("gains refused: {why}");
                 Err((None, why.reply()))
             }
         }
+    }
+
+    fn past_bound(&self, params: &LawParams) -> bool {
+        params.ismc().is_some_and(|g| self.envelope.past_bound(&g))
     }
 
     fn lease_end(&self, lease_ms: u32) -> Result<u64, (Option<GainsInForce>, String)> {
@@ -220,7 +258,7 @@ impl GainsService {
         &mut self,
         shared: &Shared,
         seq: &mut u64,
-        gains: IsmcGains,
+        gains: CheckedParams,
         cost_m2: Option<f64>,
         tool: String,
         past_limit: bool,
@@ -228,8 +266,7 @@ impl GainsService {
         let version = self.take_version();
         let entry = GainsEntry {
             version,
-            kappa: gains.kappa(),
-            eps: gains.eps(),
+            params: GainsEntry::named(gains.params()),
             cost_m2,
             unix_time_ns: unix_time_ns(),
             tool: tool.clone(),
@@ -253,9 +290,8 @@ impl GainsService {
             false => "",
         };
         let msg = format!(
-            "committed v{version}: kappa {} eps {} from cycle {}{past}",
-            gains.kappa(),
-            gains.eps(),
+            "committed v{version}: {} from cycle {}{past}",
+            show(gains.params()),
             r.cycle
         );
         info!("gains {msg} ({tool})");
@@ -272,26 +308,27 @@ impl GainsService {
                 "nothing to roll back to: fewer than two commits (`--to 0` is the config's gains)"
                     .to_string(),
             ))?,
-            0 => {
-                let g = self
-                    .configured
-                    .ok_or((None, "no configured gains".to_string()))?;
-                GainsEntry {
-                    version: 0,
-                    kappa: g.kappa(),
-                    eps: g.eps(),
-                    cost_m2: None,
-                    unix_time_ns: 0,
-                    tool: "config".into(),
-                    past_limit: false,
-                }
-            }
+            0 => GainsEntry {
+                version: 0,
+                params: GainsEntry::named(&self.configured.params()),
+                cost_m2: None,
+                unix_time_ns: 0,
+                tool: "config".into(),
+                past_limit: false,
+            },
             v => h.iter().find(|e| e.version == v).cloned().ok_or((
                 None,
                 format!("no commit v{v} in the history (`gains history` lists them)"),
             ))?,
         };
-        let gains = IsmcGains::new(target.kappa, target.eps).map_err(|e| (None, e.to_string()))?;
+        let gains = target
+            .params_of(&self.configured)
+            .map_err(|e| e.to_string())
+            .and_then(|p| {
+                let bound = StabilityBound::overridden(target.past_limit);
+                (self.envelope.check_params(&self.configured, p, bound)).map_err(|e| e.to_string())
+            })
+            .map_err(|why| (None, format!("refused: v{}: {why}", target.version)))?;
         self.commit(
             shared,
             seq,
@@ -316,7 +353,7 @@ fn apply(
             Some(r.gains),
             format!("no trial in force (the last: {})", last_withdrawal(shared)),
         )),
-        _ => Err((Some(r.gains), "this law has no kappa/eps gains".into())),
+        _ => Err((Some(r.gains), "these are another law's gains".into())),
     }
 }
 
@@ -341,10 +378,13 @@ pub fn last_withdrawal(shared: &Shared) -> String {
     )
 }
 
-fn reply(shared: &Shared, accepted: bool, g: Option<GainsInForce>, msg: &str) -> GainsReply {
-    let (kappa, eps) = g
-        .and_then(|g| g.gains)
-        .map_or((f64::NAN, f64::NAN), |g| (g.kappa(), g.eps()));
+fn reply(
+    shared: &Shared,
+    law: LawKind,
+    accepted: bool,
+    g: Option<GainsInForce>,
+    msg: &str,
+) -> GainsReply {
     let mut r = GainsReply {
         cycle: shared.tele.cycle.load(Ordering::Relaxed),
         timestamp_ns: servo_rt::now_ns(),
@@ -352,31 +392,31 @@ fn reply(shared: &Shared, accepted: bool, g: Option<GainsInForce>, msg: &str) ->
         accepted: accepted as u32,
         version: g.map_or(0, |g| g.version),
         effective_cycle: g.map_or(0, |g| g.effective_cycle),
-        kappa,
-        eps,
+        params: g.map_or(ParamSet::EMPTY, |g| wire(&g.params, law)),
         committed_version: g.map_or(0, |g| g.committed_version),
         trial: g.is_some_and(|g| g.trial_until_ns.is_some()) as u32,
         entries: 0,
-        entry: record(&GainsEntry {
+        entry: GainsRecord {
             version: 0,
-            kappa: f64::NAN,
-            eps: f64::NAN,
-            cost_m2: None,
+            params: ParamSet::EMPTY,
+            cost: f64::NAN,
             unix_time_ns: 0,
-            tool: String::new(),
-            past_limit: false,
-        }),
+            past_limit: 0,
+            reserved: 0,
+            tool: [0; 48],
+        },
         message: [0; 120],
     };
     put_str(&mut r.message, msg);
     r
 }
 
-fn record(e: &GainsEntry) -> GainsRecord {
+fn record(e: &GainsEntry, law: LawKind) -> GainsRecord {
+    let params = ParamSet::of(law as u32, e.params.iter().map(|(n, &v)| (n.as_str(), v)));
     let mut r = GainsRecord {
         version: e.version,
-        kappa: e.kappa,
-        eps: e.eps,
+        // The store's names are the law's (checked at open and at each commit).
+        params: params.unwrap_or(ParamSet::EMPTY),
         cost: e.cost_m2.unwrap_or(f64::NAN),
         unix_time_ns: e.unix_time_ns,
         past_limit: e.past_limit as u32,
@@ -385,4 +425,20 @@ fn record(e: &GainsEntry) -> GainsRecord {
     };
     put_str(&mut r.tool, &e.tool);
     r
+}
+
+/// A law's parameters on the wire.
+fn wire(params: &LawParams, law: LawKind) -> ParamSet {
+    let set = ParamSet::of(law as u32, params.iter().map(|(p, v)| (p.name, v)));
+    // A law's names and count fit by construction (`control::law_params::MAX_PARAMS`).
+    set.unwrap_or(ParamSet::EMPTY)
+}
+
+/// `kappa 40 eps 0.02`: the parameters for the log and the replies.
+pub fn show(params: &LawParams) -> String {
+    let pairs: Vec<String> = params
+        .iter()
+        .map(|(p, v)| format!("{} {v}", p.name))
+        .collect();
+    pairs.join(" ")
 }

@@ -6,13 +6,18 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use control::ismc::IsmcGains;
+use std::collections::BTreeMap;
+
+use control::any_law::AnyLaw;
+use control::ismc::GainsError;
+use control::law_params::{CheckedParams, LawParams};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{GainEnvelope, StabilityBound};
 
-/// The format of the state file; another one is refused, not guessed at.
-const FORMAT: u32 = 1;
+/// The format of the state file: 2, named parameters of any law. Format 1 (ISMC's κ, ε)
+/// is read as the parameters `kappa`, `eps`; another one is refused, not guessed at.
+const FORMAT: u32 = 2;
 
 /// One commit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -20,10 +25,8 @@ const FORMAT: u32 = 1;
 pub struct GainsEntry {
     /// The version the gains ran under.
     pub version: u64,
-    /// κ, N.
-    pub kappa: f64,
-    /// ε, m/s.
-    pub eps: f64,
+    /// Every parameter of the law, by name.
+    pub params: BTreeMap<String, f64>,
     /// J a tuning session measured them at, m².
     pub cost_m2: Option<f64>,
     /// When, ns since the Unix epoch.
@@ -34,13 +37,56 @@ pub struct GainsEntry {
     pub past_limit: bool,
 }
 
+impl GainsEntry {
+    /// The parameters of `params` as an entry.
+    pub fn named(params: &LawParams) -> BTreeMap<String, f64> {
+        params
+            .iter()
+            .map(|(p, v)| (p.name.to_string(), v))
+            .collect()
+    }
+
+    /// The entry's parameters onto the law's (a name the law lacks is an error).
+    pub fn params_of(&self, law: &AnyLaw) -> Result<LawParams, GainsError> {
+        self.params
+            .iter()
+            .try_fold(law.params(), |p, (name, &v)| p.with(name, v))
+    }
+}
+
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct StateFile {
+struct StateFile<E = GainsEntry> {
     format: u32,
     axis: String,
     /// Oldest first; the last is in force.
-    history: Vec<GainsEntry>,
+    history: Vec<E>,
+}
+
+/// A commit of format 1: ISMC's κ, ε.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EntryV1 {
+    version: u64,
+    kappa: f64,
+    eps: f64,
+    cost_m2: Option<f64>,
+    unix_time_ns: u64,
+    tool: String,
+    past_limit: bool,
+}
+
+impl From<EntryV1> for GainsEntry {
+    fn from(e: EntryV1) -> Self {
+        GainsEntry {
+            version: e.version,
+            params: [("kappa".to_string(), e.kappa), ("eps".to_string(), e.eps)].into(),
+            cost_m2: e.cost_m2,
+            unix_time_ns: e.unix_time_ns,
+            tool: e.tool,
+            past_limit: e.past_limit,
+        }
+    }
 }
 
 /// The history of one axis, and where it is kept (nowhere: not persisted).
@@ -89,9 +135,14 @@ impl Opened {
 
 impl GainsStore {
     /// The store of `axis` in `dir` (`None`: not persisted). A file that is corrupt, of
-    /// another axis or format, or whose committed gains are outside `envelope` is moved
-    /// aside and the store starts empty.
-    pub fn open(dir: Option<&Path>, axis: &str, envelope: &GainEnvelope) -> (Self, Opened) {
+    /// another axis, format or law, or whose committed gains `envelope` refuses for the
+    /// configured `law`, is moved aside and the store starts empty.
+    pub fn open(
+        dir: Option<&Path>,
+        axis: &str,
+        envelope: &GainEnvelope,
+        law: &AnyLaw,
+    ) -> (Self, Opened) {
         let mut store = Self {
             path: dir.map(|d| d.join(format!("{axis}.gains.json"))),
             axis: axis.to_string(),
@@ -117,7 +168,7 @@ impl GainsStore {
                 );
             }
         };
-        match parse(&text, axis, envelope) {
+        match parse(&text, axis, envelope, law) {
             Ok(history) => {
                 store.history = history;
                 (store, Opened::Committed(path))
@@ -131,11 +182,11 @@ impl GainsStore {
         }
     }
 
-    /// The gains in force after a restart, and their version.
-    pub fn committed(&self) -> Option<(IsmcGains, u64)> {
+    /// The gains in force after a restart, and their version (checked at `open` and at
+    /// every commit, so `None` only without a commit).
+    pub fn committed(&self, envelope: &GainEnvelope, law: &AnyLaw) -> Option<(CheckedParams, u64)> {
         let e = self.history.last()?;
-        // Checked at `open` and at every commit.
-        IsmcGains::new(e.kappa, e.eps).ok().map(|g| (g, e.version))
+        checked(e, envelope, law).ok().map(|p| (p, e.version))
     }
 
     /// Every commit, oldest first.
@@ -178,21 +229,50 @@ impl GainsStore {
     }
 }
 
-fn parse(text: &str, axis: &str, envelope: &GainEnvelope) -> Result<Vec<GainsEntry>, String> {
-    let f: StateFile = serde_json::from_str(text).map_err(|e| format!("corrupt: {e}"))?;
+fn parse(
+    text: &str,
+    axis: &str,
+    envelope: &GainEnvelope,
+    law: &AnyLaw,
+) -> Result<Vec<GainsEntry>, String> {
+    let corrupt = |e: serde_json::Error| format!("corrupt: {e}");
+    let f: StateFile = match serde_json::from_str::<serde_json::Value>(text)
+        .map_err(corrupt)?
+        .get("format")
+        .and_then(|f| f.as_u64())
+    {
+        Some(1) => {
+            let f: StateFile<EntryV1> = serde_json::from_str(text).map_err(corrupt)?;
+            StateFile {
+                format: FORMAT,
+                axis: f.axis,
+                history: f.history.into_iter().map(GainsEntry::from).collect(),
+            }
+        }
+        _ => serde_json::from_str(text).map_err(corrupt)?,
+    };
     if f.format != FORMAT {
-        return Err(format!("format {}, this daemon reads {FORMAT}", f.format));
+        return Err(format!(
+            "format {}, this daemon reads {FORMAT} and 1",
+            f.format
+        ));
     }
     if f.axis != axis {
         return Err(format!("it is axis {:?}'s, not {axis:?}'s", f.axis));
     }
     if let Some(e) = f.history.last() {
-        let bound = StabilityBound::overridden(e.past_limit);
-        envelope
-            .check(e.kappa, e.eps, bound)
+        checked(e, envelope, law)
             .map_err(|why| format!("its committed gains v{}: {why}", e.version))?;
     }
     Ok(f.history)
+}
+
+/// An entry's gains as the envelope checks them, with the override it was committed with.
+fn checked(e: &GainsEntry, envelope: &GainEnvelope, law: &AnyLaw) -> Result<CheckedParams, String> {
+    let params = e.params_of(law).map_err(|e| e.to_string())?;
+    envelope
+        .check_params(law, params, StabilityBound::overridden(e.past_limit))
+        .map_err(|why| why.to_string())
 }
 
 /// Writes `bytes` to `path` through a temporary file beside it.
@@ -228,13 +308,27 @@ mod tests {
     fn entry(version: u64, kappa: f64) -> GainsEntry {
         GainsEntry {
             version,
-            kappa,
-            eps: 0.01,
+            params: [("kappa".to_string(), kappa), ("eps".to_string(), 0.01)].into(),
             cost_m2: Some(1e-7),
             unix_time_ns: 1,
             tool: "test".into(),
             past_limit: false,
         }
+    }
+
+    fn law() -> AnyLaw {
+        let model = control::models::seed000();
+        serde_json::from_str::<control::any_law::LawSpec>(
+            r#"{"law":"ismc","mode":"smc","kappa":40.0,"eps":0.02}"#,
+        )
+        .unwrap()
+        .build(model.period_s(), Some(&model))
+        .unwrap()
+    }
+
+    fn kappa_of(s: &GainsStore, env: &GainEnvelope) -> Option<(f64, u64)> {
+        s.committed(env, &law())
+            .map(|(p, v)| (p.params().get("kappa").unwrap(), v))
     }
 
     fn dir(name: &str) -> PathBuf {
@@ -248,15 +342,15 @@ mod tests {
     fn commits_survive_a_reopen_and_versions_go_on() {
         let d = dir("reopen");
         let env = GainEnvelope::default();
-        let (mut s, opened) = GainsStore::open(Some(&d), "x", &env);
+        let (mut s, opened) = GainsStore::open(Some(&d), "x", &env, &law());
         assert!(matches!(opened, Opened::Fresh(_)));
         assert_eq!(s.next_version(), 1);
         s.commit(entry(1, 50.0)).unwrap();
         s.commit(entry(4, 60.0)).unwrap();
-        let (s, opened) = GainsStore::open(Some(&d), "x", &env);
+        let (s, opened) = GainsStore::open(Some(&d), "x", &env, &law());
         assert!(matches!(opened, Opened::Committed(_)));
         assert_eq!(s.history().len(), 2);
-        assert_eq!(s.committed().map(|(g, v)| (g.kappa(), v)), Some((60.0, 4)));
+        assert_eq!(kappa_of(&s, &env), Some((60.0, 4)));
         assert_eq!(s.next_version(), 5);
         assert!(!d.join("x.gains.json.tmp").exists());
     }
@@ -272,7 +366,7 @@ mod tests {
             (
                 "envelope",
                 serde_json::to_string(&StateFile {
-                    format: 1,
+                    format: FORMAT,
                     axis: "x".into(),
                     history: vec![entry(2, 1e9)],
                 })
@@ -281,7 +375,7 @@ mod tests {
             (
                 "axis",
                 serde_json::to_string(&StateFile {
-                    format: 1,
+                    format: FORMAT,
                     axis: "y".into(),
                     history: vec![entry(2, 50.0)],
                 })
@@ -291,7 +385,7 @@ mod tests {
             let d = dir(name);
             let path = d.join("x.gains.json");
             std::fs::write(&path, &text).unwrap();
-            let (s, opened) = GainsStore::open(Some(&d), "x", &env);
+            let (s, opened) = GainsStore::open(Some(&d), "x", &env, &law());
             let Opened::Rejected {
                 aside: Some(aside),
                 why,
@@ -306,16 +400,28 @@ mod tests {
                 "{name}: kept whole"
             );
             assert!(!path.exists());
-            assert!(s.committed().is_none(), "{name}");
+            assert!(kappa_of(&s, &env).is_none(), "{name}");
             assert!(opened.line().contains(&why.to_string()), "{name}");
         }
+    }
+
+    #[test]
+    fn a_file_of_format_1_loads_as_ismcs_kappa_and_eps() {
+        let d = dir("format1");
+        let v1 = r#"{"format": 1, "axis": "x", "history": [{"version": 3, "kappa": 55.0,
+            "eps": 0.01, "cost_m2": null, "unix_time_ns": 1, "tool": "t", "past_limit": false}]}"#;
+        std::fs::write(d.join("x.gains.json"), v1).unwrap();
+        let env = GainEnvelope::default();
+        let (s, opened) = GainsStore::open(Some(&d), "x", &env, &law());
+        assert!(matches!(opened, Opened::Committed(_)), "{opened:?}");
+        assert_eq!(kappa_of(&s, &env), Some((55.0, 3)));
     }
 
     #[test]
     fn a_commit_that_cannot_be_written_leaves_the_history_as_it_was() {
         let d = dir("unwritable");
         let env = GainEnvelope::default();
-        let (mut s, _) = GainsStore::open(Some(&d.join("missing")), "x", &env);
+        let (mut s, _) = GainsStore::open(Some(&d.join("missing")), "x", &env, &law());
         let e = s.commit(entry(1, 50.0)).unwrap_err();
         assert!(e.contains("cannot write the gains state file"), "{e}");
         assert!(s.history().is_empty());

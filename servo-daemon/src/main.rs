@@ -11,7 +11,7 @@ use clap::{Parser, ValueEnum};
 use ipc_types::ClockKind;
 use servo_daemon::config::{self, ClockSetting, Config, WakeSetting};
 use servo_daemon::control_plane::{self, Identity};
-use servo_daemon::gains_service::GainsService;
+use servo_daemon::gains_service::{self, GainsService};
 use servo_daemon::gains_store::{GainsStore, Opened};
 use servo_daemon::servo_loop::{self, Clock, PlantWake, Servo, ServoParams};
 use servo_daemon::shared::Shared;
@@ -67,22 +67,17 @@ fn run(cli: &Cli) -> Result<(), String> {
     }
     let shared = Arc::new(Shared::new(stop));
     let clock_kind = clock_kind(cli, &cfg);
-    let configured = cfg.law.ismc_gains();
-    let (store, opened) = match configured {
-        Some(_) => GainsStore::open(cli.state_dir.as_deref(), &axis, &cfg.file.gain_envelope),
-        None => GainsStore::open(None, &axis, &cfg.file.gain_envelope),
-    };
-    let start = store.committed();
+    let envelope = &cfg.file.gain_envelope;
+    let (store, opened) = GainsStore::open(cli.state_dir.as_deref(), &axis, envelope, &cfg.law);
+    let start = store.committed(envelope, &cfg.law);
     match (&opened, start) {
         (Opened::Committed(_), Some((g, v))) => info!(
-            "{}: v{v}, kappa {} eps {} (over the config's)",
+            "{}: v{v}, {} (over the config's)",
             opened.line(),
-            g.kappa(),
-            g.eps()
+            gains_service::show(g.params())
         ),
         (Opened::Rejected { .. }, _) => warn!("{}", opened.line()),
-        _ if configured.is_some() => info!("{}", opened.line()),
-        _ => {}
+        _ => info!("{}", opened.line()),
     }
     let (handle, loop_report) =
         spawn_loop(&cfg, clock(clock_kind, &cfg), Arc::clone(&shared), start)?;
@@ -115,14 +110,15 @@ fn run(cli: &Cli) -> Result<(), String> {
         position_limit_m: cfg.file.limits.position_m,
         profiles: cfg.profiles.clone(),
         scans: cfg.scans.clone(),
-        envelope: cfg.file.gain_envelope,
+        envelope: cfg.file.gain_envelope.clone(),
         excitation: cfg.file.excitation,
     };
     let mut gains = GainsService::new(
-        cfg.file.gain_envelope,
+        cfg.file.gain_envelope.clone(),
         cfg.file.tuning.lease_max_ms,
         store,
-        configured,
+        cfg.law.clone(),
+        cfg.law_kind,
     );
     control_plane::run(
         &plane.servers,
@@ -187,7 +183,7 @@ fn spawn_loop(
     cfg: &Config,
     clock: Clock,
     shared: Arc<Shared>,
-    start: Option<(control::ismc::IsmcGains, u64)>,
+    start: Option<(control::law_params::CheckedParams, u64)>,
 ) -> Result<(std::thread::JoinHandle<()>, RtReport), String> {
     let params = ServoParams::from_config(cfg);
     let rt = RtRequest {
@@ -228,7 +224,7 @@ fn spawn_loop(
             let mut servo =
                 Servo::new(params, law).with_excitation_table(Arc::clone(&shared.excitation));
             if let Some((gains, version)) = start {
-                // The store checked them against the envelope; the law is ISMC.
+                // The store checked them against the envelope for this law.
                 let _ = servo.start_on(gains, version);
             }
             servo_loop::run(&ports, clock, &mut servo, &shared);

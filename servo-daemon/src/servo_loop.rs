@@ -15,8 +15,8 @@ use std::time::Duration;
 use control::Law;
 use control::any_law::AnyLaw;
 use control::guard::{Guard, GuardLimits, GuardTrip};
-use control::ismc::IsmcGains;
 use control::law::{LawOutput, Setpoint};
+use control::law_params::CheckedParams;
 use control::profile::{JerkLimitedMove, Profile, Scheduled};
 use control::scan::ScanProfile;
 use iceoryx2::port::listener::Listener;
@@ -193,7 +193,7 @@ struct Trial {
     /// The lease's end, CLOCK_MONOTONIC ns.
     until_ns: u64,
     /// The committed gains.
-    committed: IsmcGains,
+    committed: CheckedParams,
 }
 
 /// Why and when a trial was withdrawn.
@@ -359,7 +359,7 @@ impl Servo {
     /// The gains in force: the law owns them, this reports them.
     pub fn gains_in_force(&self) -> GainsInForce {
         GainsInForce {
-            gains: self.law.ismc_gains(),
+            params: self.law.params(),
             version: self.gains_version,
             effective_cycle: self.gains_cycle,
             committed_version: self.committed_version,
@@ -369,12 +369,10 @@ impl Servo {
 
     /// Starts on committed `gains` of `version` (a restart's, from the state file) before
     /// the first cycle.
-    pub fn start_on(
-        &mut self,
-        gains: IsmcGains,
-        version: u64,
-    ) -> Result<(), control::ismc::GainsError> {
-        self.law.set_ismc_gains(gains)?;
+    pub fn start_on(&mut self, gains: CheckedParams, version: u64) -> Result<(), &'static str> {
+        if !self.law.apply(gains) {
+            return Err("the committed gains are another law's");
+        }
         self.gains_version = version;
         self.committed_version = version;
         Ok(())
@@ -387,17 +385,17 @@ impl Servo {
 
     fn apply_gains(
         &mut self,
-        gains: IsmcGains,
+        gains: CheckedParams,
         version: u64,
         until: Option<u64>,
         cycle: u64,
     ) -> Ack {
-        let before = self.law.ismc_gains();
-        if self.law.set_ismc_gains(gains).is_err() {
+        let before = self.law.params_in_force();
+        if !self.law.apply(gains) {
             return Ack::NoGains;
         }
-        match (until, before) {
-            (Some(until_ns), Some(before)) => {
+        match until {
+            Some(until_ns) => {
                 // A trial after a trial falls back to the same committed gains.
                 let committed = self.trial.map_or(before, |t| t.committed);
                 self.trial = Some(Trial {
@@ -421,7 +419,7 @@ impl Servo {
     fn withdraw(&mut self, cause: RevertCause, value: f64, cycle: u64) {
         if let Some(t) = self.trial.take() {
             // The law took the trial's gains, so it takes the committed ones.
-            let _ = self.law.set_ismc_gains(t.committed);
+            self.law.apply(t.committed);
             self.gains_version = self.committed_version;
             self.gains_cycle = cycle;
         }
@@ -1208,7 +1206,7 @@ fn record(tele: &Telemetry, servo: &Servo, wake: &Wake, v: &SampleVerdict, cycle
         .store(g.committed_version, Ordering::Relaxed);
     tele.gains_trial
         .store(g.trial_until_ns.is_some(), Ordering::Relaxed);
-    if let Some(k) = g.gains {
+    if let Some(k) = g.params.ismc() {
         store_f64(&tele.kappa, k.kappa());
         store_f64(&tele.eps, k.eps());
     }
@@ -1449,11 +1447,16 @@ mod tests {
         assert_eq!(s.state(), ServoState::Disabled);
     }
 
-    fn gains(kappa: f64, eps: f64) -> IsmcGains {
-        IsmcGains::new(kappa, eps).unwrap()
+    fn gains(kappa: f64, eps: f64) -> CheckedParams {
+        let law = servo().law;
+        let p = law
+            .params()
+            .with("kappa", kappa)
+            .and_then(|p| p.with("eps", eps));
+        law.check(p.unwrap()).unwrap()
     }
 
-    fn commit(g: IsmcGains, version: u64) -> Option<LoopRequest> {
+    fn commit(g: CheckedParams, version: u64) -> Option<LoopRequest> {
         Some(LoopRequest::Gains {
             gains: g,
             version,
@@ -1461,7 +1464,7 @@ mod tests {
         })
     }
 
-    fn trial(g: IsmcGains, version: u64, until: u64) -> Option<LoopRequest> {
+    fn trial(g: CheckedParams, version: u64, until: u64) -> Option<LoopRequest> {
         Some(LoopRequest::Gains {
             gains: g,
             version,
@@ -1476,7 +1479,10 @@ mod tests {
         let g = gains(100.0, 0.005);
         assert_eq!(step(&mut s, sample(1, 2), commit(g, 1)).1, Some(Ack::Done));
         let f = s.gains_in_force();
-        assert_eq!((f.gains, f.version, f.effective_cycle), (Some(g), 1, 1));
+        assert_eq!(
+            (f.params, f.version, f.effective_cycle),
+            (*g.params(), 1, 1)
+        );
         assert_eq!((f.committed_version, f.trial_until_ns), (1, None));
         let (out, _) = step(&mut s, sample(2, 3), None);
         assert_eq!(out.unwrap().trace.gains_version, 1);
@@ -1486,7 +1492,7 @@ mod tests {
     fn a_trial_holds_until_its_lease_and_the_first_cycle_at_its_end_is_back_on_the_committed_gains()
     {
         let mut s = servo();
-        let committed = s.gains_in_force().gains.unwrap();
+        let committed = s.gains_in_force().params;
         step(&mut s, sample(0, 10), Some(LoopRequest::Enable));
         let g = gains(100.0, 0.005);
         let (out, ack) = step(&mut s, sample(1, 20), trial(g, 7, 50));
@@ -1512,7 +1518,7 @@ mod tests {
             t.flags & (trace_flags::TRIAL | trace_flags::REVERTED),
             trace_flags::REVERTED
         );
-        assert_eq!(s.gains_in_force().gains, Some(committed));
+        assert_eq!(s.gains_in_force().params, committed);
         let (w, n) = s.withdrawals();
         assert_eq!(
             (w.map(|w| (w.cause, w.cycle)), n),
@@ -1544,8 +1550,8 @@ mod tests {
         );
         let f = s.gains_in_force();
         assert_eq!(
-            (f.gains, f.version, f.committed_version),
-            (Some(start), 4, 4)
+            (f.params, f.version, f.committed_version),
+            (*start.params(), 4, 4)
         );
         assert_eq!(
             s.withdrawals().0.map(|w| w.cause),
@@ -1560,7 +1566,7 @@ mod tests {
             (8, 0),
             "committed: no lease"
         );
-        assert_eq!(s.gains_in_force().gains, Some(g));
+        assert_eq!(s.gains_in_force().params, *g.params());
     }
 
     #[test]

@@ -4,7 +4,7 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
-use control::ismc::IsmcGains;
+use control::law_params::{CheckedParams, LawParams};
 use control::profile::MoveLimits;
 use control::scan::ScanProfile;
 use crossbeam_queue::ArrayQueue;
@@ -31,14 +31,14 @@ pub enum LoopRequest {
     Scan(ScanProfile),
     /// Faulted → Disabled.
     ResetFault,
-    /// New ISMC gains, built through [`crate::config::GainEnvelope::check`], under the
-    /// version the control plane gave them; the loop keeps every state. Committed
+    /// New parameters of the law, checked by [`crate::config::GainEnvelope::check_params`],
+    /// under the version the control plane gave them; the loop keeps every state. Committed
     /// (`trial_until_ns` none) they are what a trial falls back to; on trial they are
     /// withdrawn at the first cycle that wakes at or after `trial_until_ns`, or when the
     /// guard trips.
     Gains {
-        /// κ, ε.
-        gains: IsmcGains,
+        /// The law's parameters.
+        gains: CheckedParams,
         /// Their version.
         version: u64,
         /// The trial's lease: CLOCK_MONOTONIC ns.
@@ -77,7 +77,7 @@ pub enum Ack {
     MoveRefused,
     /// Reset refused: not Faulted.
     NotFaulted,
-    /// Gains refused: the law has no κ, ε.
+    /// Gains refused: they are another law's.
     NoGains,
     /// Renew or release refused: no trial in force (its lease lapsed, or the guard tripped).
     NoTrial,
@@ -86,8 +86,8 @@ pub enum Ack {
 /// The gains the law runs with, as the loop (their one owner) reports them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GainsInForce {
-    /// κ and ε, if the law has them.
-    pub gains: Option<IsmcGains>,
+    /// The law's parameters.
+    pub params: LawParams,
     /// Version (0 = the configured ones).
     pub version: u64,
     /// First cycle computed with them.

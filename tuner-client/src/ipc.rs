@@ -228,3 +228,31 @@ pub fn reason(field: &[u8]) -> String {
         msg.to_string()
     }
 }
+
+/// `kappa 40 eps 0.02`: a parameter set for people.
+pub fn show(params: &ipc_types::ParamSet) -> String {
+    let pairs: Vec<String> = params.iter().map(|(n, v)| format!("{n} {v}")).collect();
+    pairs.join("  ")
+}
+
+/// ISMC's κ, ε on the wire (the law's names through `control`, their one owner).
+pub fn ismc_params(g: control::ismc::IsmcGains) -> ipc_types::ParamSet {
+    let p = control::law_params::LawParams::from(g);
+    let set = ipc_types::ParamSet::of(
+        ipc_types::LawKind::Ismc as u32,
+        p.iter().map(|(p, v)| (p.name, v)),
+    );
+    // Two names fit by construction.
+    set.unwrap_or(ipc_types::ParamSet::EMPTY)
+}
+
+/// κ, ε of a parameter set; refused for another law's.
+pub fn ismc_gains(params: &ipc_types::ParamSet) -> Result<control::ismc::IsmcGains, String> {
+    match (params.get("kappa"), params.get("eps")) {
+        (Some(k), Some(e)) => control::ismc::IsmcGains::new(k, e).map_err(|e| e.0),
+        _ => Err(format!(
+            "the daemon runs {}: only ISMC has gains to tune",
+            ipc_types::LawKind::name_of(params.law)
+        )),
+    }
+}

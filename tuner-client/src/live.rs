@@ -278,7 +278,7 @@ impl Live {
             .lease
             .as_ref()
             .map_or(crate::lease::LEASE_MS, Lease::lease_ms);
-        let req = GainsRequest::trial(gains.kappa(), gains.eps(), lease_ms).by("tuner-client");
+        let req = GainsRequest::trial(crate::ipc::ismc_params(gains), lease_ms).by("tuner-client");
         let reply = self.axis.gains(req, &mut || tap.pump()).map_err(|e| {
             Failed::Fatal(format!(
                 "gains κ = {}, ε = {} refused: {e}",
@@ -375,7 +375,7 @@ impl Live {
         let tap = &mut self.tap;
         let offer = GainsRequest {
             cost,
-            ..GainsRequest::with_gains(GainsOp::Offer, best.kappa(), best.eps())
+            ..GainsRequest::with_params(GainsOp::Offer, crate::ipc::ismc_params(best))
         }
         .by("tuner-client tune");
         self.axis.gains(offer, &mut || tap.pump())?;

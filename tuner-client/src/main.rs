@@ -237,14 +237,15 @@ enum GainsCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Commit κ and ε: the daemon checks them against its envelope, applies them at a cycle
-    /// boundary without resetting the law, and keeps them across restarts.
+    /// Commit parameters of the law (`NAME=VALUE ...`; ISMC: --kappa, --eps): the daemon
+    /// checks them against its envelope, applies them at a cycle boundary without resetting
+    /// the law, and keeps them across restarts; the others keep the values in force.
     Set {
         #[command(flatten)]
         gains: GainsArgs,
     },
-    /// Try κ and ε for a while: the daemon withdraws them when the lease ends (or the guard
-    /// trips) and the committed gains come back.
+    /// Try parameters for a while: the daemon withdraws them when the lease ends (or the
+    /// guard trips) and the committed gains come back.
     Try {
         #[command(flatten)]
         gains: GainsArgs,
@@ -274,12 +275,14 @@ enum GainsCommand {
 /// The gains of a set or a try.
 #[derive(Debug, Args)]
 struct GainsArgs {
-    /// κ, N.
+    /// The law's parameters by name, `h1_base=60` (`gains get` lists them).
+    params: Vec<String>,
+    /// ISMC's κ, N (the same as kappa=K).
     #[arg(long, allow_negative_numbers = true)]
-    kappa: f64,
-    /// ε, m/s.
+    kappa: Option<f64>,
+    /// ISMC's ε, m/s (the same as eps=E).
     #[arg(long, allow_negative_numbers = true)]
-    eps: f64,
+    eps: Option<f64>,
     /// Take them even past the κ/ε stability bound of the daemon's envelope (the loop
     /// will chatter; the status says so while they are in force).
     #[arg(long)]
@@ -287,15 +290,29 @@ struct GainsArgs {
 }
 
 impl GainsArgs {
-    fn request(&self, op: GainsOp) -> GainsRequest {
+    fn request(&self, op: GainsOp) -> Result<GainsRequest, String> {
         let flags = match self.past_stability_limit {
             true => ipc_types::gains_flags::PAST_STABILITY_LIMIT,
             false => 0,
         };
-        GainsRequest {
-            flags,
-            ..GainsRequest::with_gains(op, self.kappa, self.eps)
+        let mut pairs: Vec<(&str, f64)> = [("kappa", self.kappa), ("eps", self.eps)]
+            .into_iter()
+            .filter_map(|(n, v)| v.map(|v| (n, v)))
+            .collect();
+        for a in &self.params {
+            let bad = || format!("{a:?}: a parameter is NAME=VALUE, e.g. h1_base=60");
+            let (name, value) = a.split_once('=').ok_or_else(bad)?;
+            pairs.push((name, value.trim().parse().map_err(|_| bad())?));
         }
+        if pairs.is_empty() {
+            return Err("name a parameter: NAME=VALUE (`gains get` lists them)".into());
+        }
+        // The daemon's law names and checks them.
+        let params = ipc_types::ParamSet::of(0, pairs)?;
+        Ok(GainsRequest {
+            flags,
+            ..GainsRequest::with_params(op, params)
+        })
     }
 }
 
@@ -461,10 +478,10 @@ fn gains(axis: &Axis, op: &GainsCommand) -> Result<(), String> {
     let req = match op {
         GainsCommand::Get { .. } => GainsRequest::get(),
         GainsCommand::History { json } => return history(axis, *json),
-        GainsCommand::Set { gains } => gains.request(GainsOp::Set),
+        GainsCommand::Set { gains } => gains.request(GainsOp::Set)?,
         GainsCommand::Try { gains, lease_ms } => GainsRequest {
             lease_ms: *lease_ms,
-            ..gains.request(GainsOp::Try)
+            ..gains.request(GainsOp::Try)?
         },
         GainsCommand::Release => GainsRequest::of(GainsOp::Release),
         GainsCommand::Commit => GainsRequest::of(GainsOp::Commit),
@@ -477,18 +494,25 @@ fn gains(axis: &Axis, op: &GainsCommand) -> Result<(), String> {
     let r = axis.gains(req.by(&format!("tuner-client gains {op_name}")), &mut idle)?;
     let name = &axis.name;
     match op {
-        GainsCommand::Get { json: true } => println!(
-            "{}",
-            serde_json::json!({"axis": name, "kappa": r.kappa, "eps": r.eps, "version": r.version, "effective_cycle": r.effective_cycle, "committed_version": r.committed_version, "trial": r.trial == 1})
-        ),
+        GainsCommand::Get { json: true } => {
+            // The parameters by name at the top, beside what says which gains they are.
+            let mut v = serde_json::json!({"axis": name, "law": LawKind::name_of(r.params.law), "version": r.version, "effective_cycle": r.effective_cycle, "committed_version": r.committed_version, "trial": r.trial == 1});
+            for (n, x) in r.params.iter() {
+                v[n] = x.into();
+            }
+            println!("{v}")
+        }
         GainsCommand::Get { json: false } => {
             let trial = match r.trial {
                 1 => format!(" (on trial; committed v{})", r.committed_version),
                 _ => String::new(),
             };
             println!(
-                "axis {name}: kappa {} N  eps {} m/s  version {}{trial}  since cycle {}",
-                r.kappa, r.eps, r.version, r.effective_cycle
+                "axis {name} ({}): {}  version {}{trial}  since cycle {}",
+                LawKind::name_of(r.params.law),
+                ipc::show(&r.params),
+                r.version,
+                r.effective_cycle
             )
         }
         _ => println!("{}", ipc::reason(&r.message)),
@@ -513,7 +537,13 @@ fn history(axis: &Axis, json: bool) -> Result<(), String> {
     if json {
         let rows: Vec<_> = rows
             .iter()
-            .map(|e| serde_json::json!({"version": e.version, "kappa": e.kappa, "eps": e.eps, "cost": e.cost.is_finite().then_some(e.cost), "unix_time_ns": e.unix_time_ns, "tool": ipc_types::get_str(&e.tool), "past_limit": e.past_limit == 1}))
+            .map(|e| {
+                let mut v = serde_json::json!({"version": e.version, "cost": e.cost.is_finite().then_some(e.cost), "unix_time_ns": e.unix_time_ns, "tool": ipc_types::get_str(&e.tool), "past_limit": e.past_limit == 1});
+                for (n, x) in e.params.iter() {
+                    v[n] = x.into();
+                }
+                v
+            })
             .collect();
         println!(
             "{}",
@@ -533,10 +563,9 @@ fn history(axis: &Axis, json: bool) -> Result<(), String> {
             false => "J -".into(),
         };
         println!(
-            "v{:<5} kappa {:<10} eps {:<10} {cost:<16} unix {:.0} s  {}",
+            "v{:<5} {}  {cost:<16} unix {:.0} s  {}",
             e.version,
-            e.kappa,
-            e.eps,
+            ipc::show(&e.params),
             e.unix_time_ns as f64 / 1e9,
             ipc_types::get_str(&e.tool)
         );
@@ -712,7 +741,7 @@ fn tune(axis_name: &str, o: &TuneOptions, setup: &Setup) -> Result<(), String> {
         None if setup.simulate => IsmcGains::new(40.0, 0.02).map_err(|e| e.0)?,
         None => {
             let r = Axis::connect(axis_name)?.gains(GainsRequest::get(), &mut idle)?;
-            IsmcGains::new(r.kappa, r.eps).map_err(|e| e.0)?
+            ipc::ismc_gains(&r.params)?
         }
     };
     let (mut exp, knowledge, where_) = experiments(axis_name, setup)?;

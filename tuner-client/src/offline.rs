@@ -47,7 +47,7 @@ fn read(path: &Path, skip_damaged: bool) -> Result<Recording, String> {
                 Some(Sample::Trace(t)) => rec.trace.push(t),
                 // A reply without valid gains (another law) carries none to tune.
                 Some(Sample::Gains(g)) if g.accepted == 1 => {
-                    if let Ok(gains) = IsmcGains::new(g.kappa, g.eps) {
+                    if let Ok(gains) = crate::ipc::ismc_gains(&g.params) {
                         rec.gains.insert(g.version, gains);
                     }
                 }

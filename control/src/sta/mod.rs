@@ -106,14 +106,7 @@ impl SuperTwisting {
     pub fn new(params: StaParams) -> Result<Self, GainsError> {
         params.nominal.check()?;
         check_period(params.period_s)?;
-        if !(params.h1.is_valid() && params.h2.is_valid()) {
-            return Err(GainsError("h1 and h2 must be finite and >= 0".into()));
-        }
-        if let Switching::Classic { h3 } = params.switching
-            && !(h3.is_finite() && h3 >= 0.0)
-        {
-            return Err(GainsError(format!("h3 must be finite and >= 0, got {h3}")));
-        }
+        check_switching(params.h1, params.h2, params.switching)?;
         let surface = Surface::new(params.surface, params.period_s)?;
         Ok(Self {
             params,
@@ -129,6 +122,31 @@ impl SuperTwisting {
     pub fn params(&self) -> &StaParams {
         &self.params
     }
+
+    /// h1, h2 and Φ1 from the next step on, checked by [`check_switching`]; every state is
+    /// kept (the surface, its fractional memory, the integral of u_sw, e and y before).
+    pub(crate) fn set_switching(&mut self, h1: AccelGain, h2: AccelGain, switching: Switching) {
+        self.params.h1 = h1;
+        self.params.h2 = h2;
+        self.params.switching = switching;
+    }
+}
+
+/// The rule for h1, h2 and h3, at construction and for a live change.
+pub(crate) fn check_switching(
+    h1: AccelGain,
+    h2: AccelGain,
+    switching: Switching,
+) -> Result<(), GainsError> {
+    if !(h1.is_valid() && h2.is_valid()) {
+        return Err(GainsError("h1 and h2 must be finite and >= 0".into()));
+    }
+    if let Switching::Classic { h3 } = switching
+        && !(h3.is_finite() && h3 >= 0.0)
+    {
+        return Err(GainsError(format!("h3 must be finite and >= 0, got {h3}")));
+    }
+    Ok(())
 }
 
 impl Law for SuperTwisting {
