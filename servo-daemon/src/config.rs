@@ -190,9 +190,9 @@ pub struct LimitsSection {
 }
 
 /// The envelope live gain updates must stay in: ISMC's κ and ε by their own keys, any other
-/// law's parameters by `ranges`.
+/// law's parameters by `ranges` (a key left out has its default: a PFVSTA config needs no κ).
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct GainEnvelope {
     /// Smallest κ, N.
     pub kappa_min: f64,
@@ -990,7 +990,7 @@ mod tests {
             (
                 "h1_base = [0.0, 500.0]",
                 "h1_base = [500.0, 0.0]",
-                "needs [min, max]",
+                "gain_envelope.ranges.h1_base: needs [min, max]",
             ),
         ] {
             let e = parse_text(&linear().replace(from, to))
