@@ -4,6 +4,9 @@
 //! a lease (try, renew, release), the history, and the one line per change for the log.
 //! It owns the version numbers; the loop owns the gains in force.
 
+// Refusals carry the gains in force by value (see `Answer`).
+#![allow(clippy::result_large_err)]
+
 use std::sync::atomic::Ordering;
 
 use control::any_law::AnyLaw;
@@ -44,7 +47,8 @@ pub struct GainsService {
     next_version: u64,
 }
 
-/// A refusal or an answer, before it becomes a reply.
+/// A refusal or an answer, before it becomes a reply. The refusal carries the gains in force
+/// by value (a law's parameters, ~100 bytes): one per request, off the loop, so not boxed.
 type Answer = Result<(Option<GainsInForce>, String), (Option<GainsInForce>, String)>;
 
 impl GainsService {

@@ -14,6 +14,8 @@ use ipc_types::{DurationStats, TraceSample};
 pub const TRACE_QUEUE: usize = 1 << 15;
 
 /// A request the control plane has validated, for the loop.
+// By value: a boxed variant would allocate on one side of the mailbox and free on the loop's.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum LoopRequest {
     /// Disabled → Enabled (refused without a good sample this cycle).
