@@ -322,6 +322,9 @@ fn tuner_json(axis: &str, args: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).expect("one JSON object")
 }
 
+/// Runs of each of the tuned and the grid's best gains whose mean J is compared.
+const REPEATS: usize = 4;
+
 #[test]
 fn self_tuning_over_ipc_with_the_identified_model_reaches_the_least_cost_of_a_sweep_on_a_perturbed_stage()
  {
@@ -368,18 +371,40 @@ fn self_tuning_over_ipc_with_the_identified_model_reaches_the_least_cost_of_a_sw
         let sweep: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(grid.join("sweep.json")).unwrap())
                 .unwrap();
-        let least = sweep["grid_min"]["cost"].as_f64().unwrap();
         let mut args = vec!["tune", "--from", "40,0.02", "--iterations", "40"];
         args.extend(["--reset-law", "--json"]);
         args.extend(knowledge);
         let tuned = tuner_json(&axis, &args);
-        let best = tuned["best"]["cost"].as_f64().unwrap();
+        // Each is the least of many experiments, and near the κ/ε limit where the tuner ends
+        // J varies by several per cent from run to run with the state an experiment starts
+        // from: both are measured again, REPEATS times, and their means compared.
+        let gains = |v: &serde_json::Value| format!("{},{}", v["kappa"], v["eps"]);
+        let mean_cost = |at: &str| {
+            let mut args = vec!["tune", "--from", at, "--iterations", "1"];
+            args.extend(["--reset-law", "--json"]);
+            args.extend(knowledge);
+            let runs: Vec<f64> = (0..REPEATS)
+                .map(|_| {
+                    tuner_json(&axis, &args)["iterations"][0]["cost"]
+                        .as_f64()
+                        .unwrap()
+                })
+                .collect();
+            runs.iter().sum::<f64>() / runs.len() as f64
+        };
+        let (best, least) = (
+            mean_cost(&gains(&tuned["best"])),
+            mean_cost(&gains(&sweep["grid_min"])),
+        );
         eprintln!(
             "perturbed stage over IPC, law and tuner on the {what} model: tuned J {best:.4e} m² \
-             ({:+.2} % of the grid's least {least:.4e}; gains {}, {})",
+             at {} ({:+.2} % of the grid's least, {least:.4e} at {}; means of {REPEATS} runs; \
+             in the sweep and the tuning {:.4e} and {:.4e})",
+            gains(&tuned["best"]),
             100.0 * (best / least - 1.0),
-            tuned["best"]["kappa"],
-            tuned["best"]["eps"]
+            gains(&sweep["grid_min"]),
+            sweep["grid_min"]["cost"].as_f64().unwrap(),
+            tuned["best"]["cost"].as_f64().unwrap(),
         );
         rows.push((what, best, least));
         stack.stop(&axis);
