@@ -72,6 +72,11 @@ fn a_pfvsta_gains_change_mid_scan_applies_at_one_cycle_boundary_bumpless_and_out
     let trace = record_trace(&axis);
     command_ok(&axis, &["enable"]);
     let scan_start = cycle_in(&command_ok(&axis, &["scan", "--profile", "long"]));
+    // The scan: 0.05 s idle, then 0.012 s of acceleration and 10 s at speed. A lockstep loop
+    // may run far faster than real time: wait until it is at speed.
+    wait_status(&axis, Duration::from_secs(10), "the scan at speed", |s| {
+        s["cycle"].as_u64().unwrap() > scan_start + 700
+    });
     let (ok, text) = tuner(&axis, &["gains", "set", "h1_base=60", "h2_base=30"]);
     assert!(ok, "{text}");
     let after = gains_json(&axis);
@@ -86,7 +91,6 @@ fn a_pfvsta_gains_change_mid_scan_applies_at_one_cycle_boundary_bumpless_and_out
         "only the named parameters change: {after}"
     );
     let switch = after["effective_cycle"].as_u64().unwrap();
-    // The scan: 0.05 s idle, then 0.012 s of acceleration and 10 s at speed.
     assert!(
         switch > scan_start + 620 && switch < scan_start + 100_000,
         "the change at {switch} is inside the scan's constant-velocity part from {scan_start}"
