@@ -9,16 +9,18 @@
 //!   and the fractional operator's memory are exactly those of the unchanged law; the
 //!   integral ∫ h2 Φ2(s)/K̄ dt keeps its value (its past was integrated with the old h2), so
 //!   at the first cycle the command moves by −Δh1(|r̈|)Φ1(s)/K̄ − ΔT Δh2(|r̈|)Φ2(s)/K̄ and no
-//!   more. The surface's coefficients are fixed while the law runs: ξ sets the operator's
-//!   weights (a new ξ is another operator, whose memory the old one does not hold); k1 only
-//!   scales the operator's output and a only the inputs sig(e)^a it takes from then on (the
-//!   stored past inputs would stay as they were), but [`crate::sta::Surface`] takes its
-//!   coefficients at construction, so k1, k2 and a change in the config, as ξ does.
+//!   more. Of the surface's coefficients, k1 scales the operator's output from the next
+//!   cycle (s moves by Δk1·F at once; the operator's memory and its rate F(k) − F(k−1) are
+//!   untouched), a shapes only the inputs sig(e)^a the operator takes from then on (the
+//!   stored past keeps the old a), and the power term k2 sig(e)^{1/a} takes k2 and a at
+//!   once; k1 > 0 needs the operator, so a surface built with k1 = 0 keeps it 0. ξ sets the
+//!   operator's weights (a new ξ is another operator, whose memory the old one does not
+//!   hold): it changes in the config.
 //! - VGPID: its gains are fixed when it is built.
 
 use crate::any_law::AnyLaw;
 use crate::ismc::{GainsError, IsmcGains};
-use crate::sta::{AccelGain, Switching, check_switching};
+use crate::sta::{AccelGain, SurfaceParams, Switching};
 
 /// The most parameters a law has (PFVSTA's eight).
 pub const MAX_PARAMS: usize = 8;
@@ -44,44 +46,30 @@ const fn fixed(name: &'static str, why: &'static str) -> ParamInfo {
     }
 }
 
-const K1: ParamInfo = fixed(
-    "k1",
-    "k1 is fixed when the sliding surface is built: change it in the config and restart",
-);
-const K2: ParamInfo = fixed(
-    "k2",
-    "k2 is fixed when the sliding surface is built: change it in the config and restart",
-);
+const K1: ParamInfo = live("k1");
+const K2: ParamInfo = live("k2");
 const XI: ParamInfo = fixed(
     "xi",
     "xi sets the fractional operator's weights: change it in the config and restart",
 );
-const A: ParamInfo = fixed(
-    "a",
-    "a is fixed when the sliding surface is built: change it in the config and restart",
-);
+const A: ParamInfo = live("a");
+const H1_PER_ACCEL: ParamInfo = live("h1_per_accel");
+const H1_BASE: ParamInfo = live("h1_base");
+const H2_PER_ACCEL: ParamInfo = live("h2_per_accel");
+const H2_BASE: ParamInfo = live("h2_base");
 
 static ISMC: [ParamInfo; 2] = [live("kappa"), live("eps")];
 /// PFVSTA and IFVSTA: the proposed surface and Φ1.
-static PROPOSED: [ParamInfo; 8] = [
-    K1,
-    K2,
-    XI,
-    A,
-    live("h1_per_accel"),
-    live("h1_base"),
-    live("h2_per_accel"),
-    live("h2_base"),
-];
+static PROPOSED: [ParamInfo; 8] = [K1, K2, XI, A, H1_PER_ACCEL, H1_BASE, H2_PER_ACCEL, H2_BASE];
 /// CGSTA, LVGSTA, FCGSTA: the classic Φ1 with h3, a = 1 (a constant gain has per_accel 0).
 static CLASSIC: [ParamInfo; 8] = [
     K1,
     K2,
     XI,
-    live("h1_per_accel"),
-    live("h1_base"),
-    live("h2_per_accel"),
-    live("h2_base"),
+    H1_PER_ACCEL,
+    H1_BASE,
+    H2_PER_ACCEL,
+    H2_BASE,
     live("h3"),
 ];
 const VGPID_FIXED: &str =
@@ -260,11 +248,12 @@ impl AnyLaw {
                 }
             }),
             AnyLaw::Sta(l) => {
-                let (h1, h2, switching) = switching_of(l.params().switching, &new);
-                check_switching(h1, h2, switching).map_err(|why| ParamsRefused {
-                    name: changed.map_or(first, |p| p.name),
-                    why,
-                })
+                let (surface, h1, h2, switching) = sta_of(l.params(), &new);
+                l.check_live(surface, h1, h2, switching)
+                    .map_err(|why| ParamsRefused {
+                        name: changed.map_or(first, |p| p.name),
+                        why,
+                    })
             }
             AnyLaw::Vgpid(_) => Ok(()),
         };
@@ -285,8 +274,8 @@ impl AnyLaw {
                 }
             }
             AnyLaw::Sta(l) => {
-                let (h1, h2, switching) = switching_of(l.params().switching, &p);
-                l.set_switching(h1, h2, switching);
+                let (surface, h1, h2, switching) = sta_of(l.params(), &p);
+                l.set_live(surface, h1, h2, switching);
             }
             // Every VGPID gain is fixed: a checked set is the one in force.
             AnyLaw::Vgpid(_) => {}
@@ -295,16 +284,31 @@ impl AnyLaw {
     }
 }
 
-/// h1, h2 and Φ1 of a super-twisting law's set (the tables above give their places).
-fn switching_of(now: Switching, p: &LawParams) -> (AccelGain, AccelGain, Switching) {
+/// The surface, h1, h2 and Φ1 of a super-twisting law's set (the tables above give their
+/// places; a classic law's a is its own, 1).
+fn sta_of(
+    now: &crate::sta::StaParams,
+    p: &LawParams,
+) -> (SurfaceParams, AccelGain, AccelGain, Switching) {
     let v = &p.values;
     let gain = |i: usize| AccelGain {
         per_accel: v[i],
         base: v[i + 1],
     };
-    match now {
-        Switching::Proposed => (gain(4), gain(6), Switching::Proposed),
-        Switching::Classic { .. } => (gain(3), gain(5), Switching::Classic { h3: v[7] }),
+    let surface = |a: f64| SurfaceParams {
+        k1: v[0],
+        k2: v[1],
+        xi: v[2],
+        a,
+    };
+    match now.switching {
+        Switching::Proposed => (surface(v[3]), gain(4), gain(6), Switching::Proposed),
+        Switching::Classic { .. } => (
+            surface(now.surface.a),
+            gain(3),
+            gain(5),
+            Switching::Classic { h3: v[7] },
+        ),
     }
 }
 
@@ -313,6 +317,7 @@ mod tests {
     use super::*;
     use crate::any_law::LawSpec;
     use crate::law::{Law, Setpoint};
+    use crate::sta::sig;
 
     fn pfvsta() -> AnyLaw {
         let text = r#"{"law":"pfvsta","k1":33,"k2":10000,"xi":0.5,"a":0.5,
@@ -401,14 +406,100 @@ mod tests {
         }
     }
 
+    /// Runs `law` over the inputs `range`, changing it to `change` at the range's start.
+    fn run_changed(
+        law: &mut AnyLaw,
+        range: std::ops::Range<usize>,
+        change: &[(&str, f64)],
+    ) -> Vec<crate::law::LawOutput> {
+        let mut p = law.params();
+        for (name, v) in change {
+            p = p.with(name, *v).unwrap();
+        }
+        let checked = law.check(p).unwrap();
+        assert!(law.apply(checked));
+        range
+            .map(|k| {
+                let (sp, y) = input(k);
+                law.step(&sp, y)
+            })
+            .collect()
+    }
+
     #[test]
-    fn surface_coefficients_and_vgpid_gains_are_refused_live_and_leave_the_law_as_it_was() {
+    fn a_k1_change_scales_the_operators_output_and_keeps_its_memory() {
+        // The inputs do not depend on the law (open loop), and the operator's memory holds
+        // sig(e)^a only, whatever k1: a law built with the new k1 from the start has the
+        // memory the changed one must have kept, so s and u_eq are the same from the change.
+        let (mut changed, mut unchanged) = (pfvsta(), pfvsta());
+        let text = r#"{"law":"pfvsta","k1":50,"k2":10000,"xi":0.5,"a":0.5,
+            "h1":{"per_accel":0.01,"base":40},"h2":{"per_accel":0.01,"base":20}}"#;
+        let mut built = serde_json::from_str::<LawSpec>(text)
+            .unwrap()
+            .build(1e-4, None)
+            .unwrap();
+        for k in 0..3000 {
+            let (sp, y) = input(k);
+            for l in [&mut changed, &mut unchanged, &mut built] {
+                l.step(&sp, y);
+            }
+        }
+        let after = run_changed(&mut changed, 3000..4000, &[("k1", 50.0)]);
+        for (i, k) in (3000..4000).enumerate() {
+            let (sp, y) = input(k);
+            let (b, u) = (built.step(&sp, y), unchanged.step(&sp, y));
+            assert_eq!(after[i].sliding.to_bits(), b.sliding.to_bits(), "s at {k}");
+            assert_eq!(after[i].u_fb_n.to_bits(), b.u_fb_n.to_bits(), "u_eq at {k}");
+            assert!(after[i].sliding != u.sliding, "the change shows at {k}");
+        }
+    }
+
+    #[test]
+    fn an_a_change_shapes_only_the_inputs_the_operator_takes_from_then_on() {
+        use crate::fractional::StreamingGl;
+        let (k1, k2, a0, a1, dt) = (33.0, 1e4, 0.5, 0.7, 1e-4);
+        let mut law = pfvsta();
+        let mut op = StreamingGl::new(0.5, dt).unwrap();
+        let mut e_prev = None;
+        // s by the surface's definition, the operator fed sig(e)^a with a at each sample.
+        let mut reference = |k: usize, a: f64| {
+            let (sp, y) = input(k);
+            let e = y - sp.position_m;
+            let e_dot = e_prev.map_or(0.0, |p| (e - p) / dt);
+            e_prev = Some(e);
+            e_dot + k1 * op.step(sig(e, a)) + k2 * sig(e, 1.0 / a)
+        };
+        for k in 0..3000 {
+            let (sp, y) = input(k);
+            let s = law.step(&sp, y).sliding;
+            assert!((s - reference(k, a0)).abs() <= 1e-12 * s.abs().max(1e-9));
+        }
+        let after = run_changed(&mut law, 3000..5000, &[("a", a1)]);
+        for (i, k) in (3000..5000).enumerate() {
+            let want = reference(k, a1);
+            let s = after[i].sliding;
+            assert!(
+                (s - want).abs() <= 1e-9 * want.abs().max(1e-9),
+                "s at {k}: {s} against {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn xi_a_fractional_term_the_law_lacks_and_vgpid_gains_are_refused_live() {
         let law = pfvsta();
+        let e = law
+            .check(law.params().with("xi", 0.6).unwrap())
+            .unwrap_err();
+        assert_eq!(e.name, "xi");
+        assert!(
+            e.why.0.contains("fractional operator's weights"),
+            "{}",
+            e.why
+        );
         for (name, value, why) in [
-            ("xi", 0.6, "fractional operator's weights"),
-            ("k1", 40.0, "change it in the config"),
-            ("k2", 1e4 + 1.0, "change it in the config"),
-            ("a", 0.6, "change it in the config"),
+            ("a", 1.2, "a must be in (0, 1]"),
+            ("k1", -1.0, "k1, k2 must be finite and >= 0"),
         ] {
             let e = law
                 .check(law.params().with(name, value).unwrap())
@@ -416,6 +507,22 @@ mod tests {
             assert_eq!(e.name, name);
             assert!(e.why.0.contains(why), "{name}: {}", e.why);
         }
+        // LVGSTA's linear surface has no fractional operator: its k1 stays 0.
+        let lvgsta = r#"{"law":"lvgsta","k2":300,"h1":{"per_accel":0.01,"base":40},
+            "h2":{"per_accel":0.01,"base":20},"h3":5}"#;
+        let lvgsta = serde_json::from_str::<LawSpec>(lvgsta)
+            .unwrap()
+            .build(1e-4, None)
+            .unwrap();
+        let e = lvgsta
+            .check(lvgsta.params().with("k1", 1.0).unwrap())
+            .unwrap_err();
+        assert!(e.why.0.contains("built without"), "{}", e.why);
+        assert!(
+            lvgsta
+                .check(lvgsta.params().with("k2", 400.0).unwrap())
+                .is_ok()
+        );
         let e = law
             .check(law.params().with("h1_base", -1.0).unwrap())
             .unwrap_err();

@@ -970,25 +970,25 @@ mod tests {
     #[test]
     fn a_laws_ranges_must_name_its_live_parameters_and_hold_the_configured_values() {
         let cfg = parse_text(&linear()).unwrap();
-        assert_eq!(cfg.file.gain_envelope.ranges.len(), 4);
+        assert_eq!(cfg.file.gain_envelope.ranges.len(), 6);
         for (from, to, why) in [
             (
-                "h1_base = [0.0, 500.0]",
+                "h1_base = [0.0, 4000.0]",
                 "h1_base = [50.0, 500.0]",
                 "gain_envelope.ranges.h1_base: the configured h1_base 40 is outside it",
             ),
             (
-                "h1_base = [0.0, 500.0]",
-                "k1 = [0.0, 500.0]",
-                "gain_envelope.ranges.k1: k1 is fixed when the sliding surface is built",
+                "h1_base = [0.0, 4000.0]",
+                "xi = [0.1, 0.9]",
+                "gain_envelope.ranges.xi: xi sets the fractional operator's weights",
             ),
             (
-                "h1_base = [0.0, 500.0]",
+                "h1_base = [0.0, 4000.0]",
                 "kappa = [0.0, 500.0]",
                 "gain_envelope.ranges.kappa: not a parameter of this law",
             ),
             (
-                "h1_base = [0.0, 500.0]",
+                "h1_base = [0.0, 4000.0]",
                 "h1_base = [500.0, 0.0]",
                 "gain_envelope.ranges.h1_base: needs [min, max]",
             ),
@@ -1005,7 +1005,9 @@ mod tests {
 
     #[test]
     fn a_live_parameter_is_checked_against_its_range_and_one_without_keeps_its_value() {
-        let text = linear().replace("h2_base = [0.0, 500.0]\n", "");
+        let text = linear()
+            .replace("h2_base = [0.0, 2000.0]\n", "")
+            .replace("h1_base = [0.0, 4000.0]", "h1_base = [0.0, 500.0]");
         let cfg = parse_text(&text).unwrap();
         let env = &cfg.file.gain_envelope;
         let set = |name, v| cfg.law.params().with(name, v).unwrap();

@@ -1,8 +1,8 @@
 //! The gains of any law over the gains service: PFVSTA on the seed-002 linear motor in
 //! lockstep. A change of h1, h2 in the middle of a scan applies at one cycle boundary,
 //! bumpless: the surface and the integral of u_sw carry on, and the command moves by what
-//! the new gains imply on the same state. Values outside the envelope, and the surface's
-//! coefficients, are refused with the reason and the gains in force stay.
+//! the new gains imply on the same state. Values outside the envelope or the law's rules,
+//! and ξ, are refused with the reason and the gains in force stay.
 
 use std::time::Duration;
 
@@ -110,9 +110,10 @@ fn a_pfvsta_gains_change_mid_scan_applies_at_one_cycle_boundary_bumpless_and_out
             &["xi=0.6"][..],
             "xi sets the fractional operator's weights: change it in the config and restart",
         ),
+        (&["a=1.5"][..], "a must be in (0, 1], got 1.5"),
         (
-            &["k1=40"][..],
-            "k1 is fixed when the sliding surface is built",
+            &["k2=20000"][..],
+            "k2 has no range in gain_envelope.ranges: it stays at its configured 10000",
         ),
         (&["kappa=40"][..], "no parameter \"kappa\""),
     ] {

@@ -92,6 +92,33 @@ pub fn drop_superseded(samples: &mut Vec<TraceSample>) {
     });
 }
 
+/// What the validity rule allows a run: when a command came too late and how much force
+/// the commands not applied as computed may leave the plant with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rule {
+    /// The loop's sample time, s.
+    pub period_s: f64,
+    /// A command written later than this after its sample's latch missed its period: the
+    /// plant held the one before (`None` in lockstep, where the plant waits for it).
+    pub late_after_ns: Option<u64>,
+    /// The force impulse, N·s, that commands not applied as computed may leave the plant
+    /// with: [`FORCE_ERROR_OF_MOMENTUM`] of the experiment's momentum, m·v (for a plant
+    /// whose command is a voltage, m is the command per acceleration, 1/K̄ in V·s²/m).
+    pub force_error_limit_ns: f64,
+}
+
+impl Rule {
+    /// For a loop of sample time `period_s` (`plant_waits` in lockstep) whose experiment
+    /// moves a stage of `mass_kg` at up to `velocity_mps`.
+    pub fn new(period_s: f64, plant_waits: bool, mass_kg: f64, velocity_mps: f64) -> Self {
+        Self {
+            period_s,
+            late_after_ns: (!plant_waits).then(|| (period_s * 1e9).round() as u64),
+            force_error_limit_ns: FORCE_ERROR_OF_MOMENTUM * mass_kg * velocity_mps,
+        }
+    }
+}
+
 /// Where the experiment's move goes and how long its window is.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Shape {
@@ -99,18 +126,12 @@ pub struct Shape {
     pub target_m: f64,
     /// Samples in the performance window.
     pub window_len: usize,
-    /// The loop's sample time, s.
-    pub period_s: f64,
-    /// A command written later than this after its sample's latch missed its period: the
-    /// plant held the one before (`None` in lockstep, where the plant waits for it).
-    pub late_after_ns: Option<u64>,
-    /// The force impulse, N·s, that commands not applied as computed may leave the plant
-    /// with: [`FORCE_ERROR_OF_MOMENTUM`] of the move's momentum, m·v.
-    pub force_error_limit_ns: f64,
+    /// What the validity rule allows.
+    pub rule: Rule,
 }
 
-/// The share of the move's momentum that commands not applied as computed may add up to
-/// before an experiment no longer counts.
+/// The share of the experiment's momentum that commands not applied as computed may add up
+/// to before it no longer counts.
 pub const FORCE_ERROR_OF_MOMENTUM: f64 = 1e-4;
 
 impl Shape {
@@ -120,9 +141,7 @@ impl Shape {
         Self {
             target_m: exp.distance_m,
             window_len: exp.window_samples(period_s),
-            period_s,
-            late_after_ns: (!plant_waits).then(|| (period_s * 1e9).round() as u64),
-            force_error_limit_ns: FORCE_ERROR_OF_MOMENTUM * mass_kg * exp.limits.velocity_mps,
+            rule: Rule::new(period_s, plant_waits, mass_kg, exp.limits.velocity_mps),
         }
     }
 }
@@ -131,7 +150,7 @@ impl Shape {
 /// the plant felt against the one the law computed. A cycle the loop missed, or whose
 /// command came later than its period, left the plant on the command before for a period;
 /// the impulse of that difference is what the gains did not cause. The experiment counts
-/// while the summed impulse stays within `Shape::force_error_limit_ns`, 0.01 % of the move's
+/// while the summed impulse stays within `Rule::force_error_limit_ns`, 0.01 % of the move's
 /// momentum: at rest a miss costs a few µN·s (the held command differs by the noise), in a
 /// jerk phase m·j·T² (5.5 mN·s for the wafer stage at 5 kHz), so the VM's frequent short
 /// misses pass and two in the jerk phases do; a held command through a host stall during
@@ -146,11 +165,11 @@ struct ForceError {
 }
 
 impl ForceError {
-    fn new(shape: &Shape) -> Self {
+    fn new(rule: &Rule) -> Self {
         Self {
-            limit_ns: shape.force_error_limit_ns,
-            period_s: shape.period_s,
-            late_after_ns: shape.late_after_ns,
+            limit_ns: rule.force_error_limit_ns,
+            period_s: rule.period_s,
+            late_after_ns: rule.late_after_ns,
             applied: None,
             sum_ns: 0.0,
         }
@@ -190,12 +209,58 @@ impl ForceError {
     }
 }
 
+/// The validity rule, cycle by cycle from the first cycle of the gains `version`: every
+/// cycle there, of that version, Enabled, the trial not withdrawn, and the commands the
+/// plant did not get as computed within the rule's force error ([`ForceError`]).
+struct Valid {
+    next: u64,
+    version: u64,
+    force_error: ForceError,
+}
+
+impl Valid {
+    fn new(first_cycle: u64, version: u64, rule: &Rule) -> Self {
+        Self {
+            next: first_cycle,
+            version,
+            force_error: ForceError::new(rule),
+        }
+    }
+
+    fn check(&mut self, s: &TraceSample) -> Result<(), CutError> {
+        let version = self.version;
+        if s.cycle != self.next {
+            return Err(CutError::Disturbed(format!(
+                "trace samples lost: cycle {} follows {}",
+                s.cycle,
+                self.next - 1
+            )));
+        }
+        self.next += 1;
+        if s.flags & trace_flags::REVERTED != 0 {
+            return Err(CutError::Withdrawn(s.cycle));
+        }
+        if s.gains_version != version {
+            return Err(CutError::Invalid(format!(
+                "cycle {} ran with gains version {}, not {version}: someone else changed the gains",
+                s.cycle, s.gains_version
+            )));
+        }
+        if s.state != ipc_types::ServoState::Enabled as u32 {
+            return Err(CutError::Invalid(format!(
+                "the daemon was not Enabled at cycle {} (see its status)",
+                s.cycle
+            )));
+        }
+        self.force_error.add(s).map_err(CutError::Disturbed)
+    }
+}
+
 /// Cuts one experiment out of the trace: `samples` start at the first sample of the gains
 /// `version`, one per cycle; the experiment is the first move that starts after that (it
 /// must end at the shape's target), and its window the `window_len` samples from the first
 /// one at rest at the move's end. It counts only if every cycle from the first to the end
-/// of the window is there, of `version`, Enabled, and the commands the plant did not get as
-/// computed stay within the shape's force error ([`ForceError`]).
+/// of the window passes the validity rule ([`Valid`]).
 pub fn cut(
     samples: &[TraceSample],
     gains: IsmcGains,
@@ -219,31 +284,9 @@ pub fn cut(
     }
     // Where the move starts (its profile's start cycle appears), has moved, and is at rest.
     let (mut started, mut moved, mut end) = (false, false, None);
-    let mut force_error = ForceError::new(&shape);
+    let mut valid = Valid::new(first.cycle, version, &shape.rule);
     for (i, s) in samples.iter().enumerate() {
-        if s.cycle != first.cycle + i as u64 {
-            return Err(CutError::Disturbed(format!(
-                "trace samples lost: cycle {} follows {}",
-                s.cycle,
-                first.cycle + i as u64 - 1
-            )));
-        }
-        if s.flags & trace_flags::REVERTED != 0 {
-            return Err(CutError::Withdrawn(s.cycle));
-        }
-        if s.gains_version != version {
-            return Err(CutError::Invalid(format!(
-                "cycle {} ran with gains version {}, not {version}: someone else changed the gains",
-                s.cycle, s.gains_version
-            )));
-        }
-        if s.state != ipc_types::ServoState::Enabled as u32 {
-            return Err(CutError::Invalid(format!(
-                "the daemon was not Enabled at cycle {} (see its status)",
-                s.cycle
-            )));
-        }
-        force_error.add(s).map_err(CutError::Disturbed)?;
+        valid.check(s)?;
         let at_rest = s.v_mps == 0.0 && s.a_mps2 == 0.0;
         started |= s.profile_start_cycle != idle_profile;
         moved |= started && !at_rest;
@@ -272,6 +315,91 @@ pub fn cut(
         (false, _) => "no move started after the gains took effect",
         (true, None) => "the move did not end within the trace",
         (true, Some(_)) => "the trace ends inside the performance window",
+    }))
+}
+
+/// A scan experiment cut from the trace, from the law's reset: what a law whose
+/// sensitivities need its whole state (PFVSTA's fractional memory) is tuned from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanCut {
+    /// The cycle of sample 0, the law's first after its reset (the first Enabled one).
+    pub law_start_cycle: u64,
+    /// The index of the first sample of the gains tried.
+    pub first_tried: usize,
+    /// r − y the law saw, m, from the reset to the end of the scan.
+    pub e_m: Vec<f64>,
+    /// The law's s, m/s.
+    pub sliding: Vec<f64>,
+    /// The reference acceleration, m/s².
+    pub accel_mps2: Vec<f64>,
+    /// The scan's constant-velocity samples (seed 002's scan error), as indices.
+    pub window: Vec<usize>,
+}
+
+/// Cuts a scan out of the trace: `samples` run from before the law's reset (a disable and
+/// an enable) past the end of the first scan that starts at or after `first_tried_cycle`,
+/// the first cycle of gains `version`. Every cycle from the reset to the gains' first is
+/// there and Enabled (the law's state is known), and from there to the scan's end the
+/// validity rule holds, with `rule_at` the rule for the scan's peak velocity.
+pub fn cut_scan(
+    samples: &[TraceSample],
+    first_tried_cycle: u64,
+    version: u64,
+    rule_at: impl Fn(f64) -> Rule,
+) -> Result<ScanCut, CutError> {
+    let enabled = |s: &TraceSample| s.state == ipc_types::ServoState::Enabled as u32;
+    let Some(tried) = samples.iter().position(|s| s.cycle == first_tried_cycle) else {
+        return Err(match samples.last() {
+            Some(s) if s.cycle > first_tried_cycle => CutError::Disturbed(format!(
+                "the trace sample of cycle {first_tried_cycle} was lost"
+            )),
+            _ => CutError::Incomplete("the trace has not reached the gains' first cycle"),
+        });
+    };
+    let mut start = tried;
+    while start > 0 && enabled(&samples[start - 1]) {
+        if samples[start - 1].cycle + 1 != samples[start].cycle {
+            return Err(CutError::Disturbed(format!(
+                "trace samples lost before the gains' first cycle: cycle {} follows {}",
+                samples[start].cycle,
+                samples[start - 1].cycle
+            )));
+        }
+        start -= 1;
+    }
+    if start == 0 || !enabled(&samples[start]) {
+        return Err(CutError::Invalid(format!(
+            "the trace shows no reset of the law (a disable and an enable) before cycle {first_tried_cycle}: tune this law with --reset-law"
+        )));
+    }
+    let run = &samples[start..];
+    let idle_profile = samples[tried].profile_start_cycle;
+    let peak_velocity = run.iter().map(|s| s.v_mps.abs()).fold(0.0, f64::max);
+    let mut valid = Valid::new(first_tried_cycle, version, &rule_at(peak_velocity));
+    let mut window = Vec::new();
+    let mut started = false;
+    for (i, s) in run.iter().enumerate().skip(tried - start) {
+        valid.check(s)?;
+        started |= s.profile_start_cycle != idle_profile;
+        let active = s.flags & (trace_flags::PROFILE_ACTIVE | trace_flags::MISSED) != 0;
+        if started && !active {
+            let column = |f: fn(&TraceSample) -> f64| run[..i].iter().map(f).collect();
+            return Ok(ScanCut {
+                law_start_cycle: run[0].cycle,
+                first_tried: tried - start,
+                e_m: column(|s| s.e_m),
+                sliding: column(|s| s.sliding),
+                accel_mps2: column(|s| s.a_mps2),
+                window,
+            });
+        }
+        if started && s.v_mps != 0.0 && s.a_mps2 == 0.0 {
+            window.push(i);
+        }
+    }
+    Err(CutError::Incomplete(match started {
+        false => "no scan started after the gains took effect",
+        true => "the scan did not end within the trace",
     }))
 }
 
@@ -474,7 +602,7 @@ mod tests {
         let (_, samples) = traced(&exp, gains);
         let n = Shape::of(&exp, 2e-4, false, 40.0);
         // 1e-4 · m·v = 1e-4 · 40 kg · 1 m/s = 4 mN·s.
-        assert!((n.force_error_limit_ns - 4e-3).abs() < 1e-12);
+        assert!((n.rule.force_error_limit_ns - 4e-3).abs() < 1e-12);
         let held = |s: &mut TraceSample, u: f64| {
             s.flags |= trace_flags::MISSED;
             s.u_n = u;

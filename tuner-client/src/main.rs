@@ -13,6 +13,7 @@ mod pfvsta;
 mod plot;
 mod status;
 mod sweep;
+mod trials;
 mod tuning;
 
 use std::path::PathBuf;
@@ -118,27 +119,46 @@ enum Command {
         /// Experiments to run.
         #[arg(long, default_value_t = 15)]
         iterations: usize,
-        /// β, the damping of the update (0 < β ≤ 1).
-        #[arg(long, default_value_t = 0.4)]
-        beta: f64,
+        /// β, the damping of the update (0 < β ≤ 1; 0.4 for ISMC, 0.5 for PFVSTA).
+        #[arg(long)]
+        beta: Option<f64>,
         /// Starting gains KAPPA,EPS (the daemon's current ones if absent).
         #[arg(long)]
         from: Option<String>,
         /// Print the iterations as one JSON object.
         #[arg(long)]
         json: bool,
-        /// The law: ismc, or pfvsta (seed 002's scan, --simulate only).
+        /// The law: ismc (the wafer exchange), or pfvsta (seed 002's scan).
         #[arg(long, value_enum, default_value_t = TuneLaw::Ismc)]
         law: TuneLaw,
         /// Sample rate of the simulated PFVSTA loop, Hz.
         #[arg(long, default_value_t = 10_000.0)]
         rate: f64,
+        /// The daemon's scan PFVSTA is tuned on (its only one if absent).
+        #[arg(long)]
+        scan: Option<String>,
         #[command(flatten)]
         setup: Setup,
     },
     /// J(κ, ε) over a grid of experiments and the tuning paths of several starting points
-    /// (seed 000, Fig. 5): a PNG contour, CSV and JSON in DIR.
+    /// (seed 000, Fig. 5), or for PFVSTA J over any two of its parameters (--x, --y) and the
+    /// tuning path from the gains in force: a PNG contour, CSV and JSON in DIR.
     Sweep {
+        /// The law: ismc (κ, ε, the wafer exchange), or pfvsta (--x and --y, the scan).
+        #[arg(long, value_enum, default_value_t = TuneLaw::Ismc)]
+        law: TuneLaw,
+        /// PFVSTA: the parameter along x and its grid, NAME=A:B:N (e.g. k1=10:3300:8).
+        #[arg(long, required_if_eq("law", "pfvsta"))]
+        x: Option<String>,
+        /// PFVSTA: the parameter along y and its grid, NAME=A:B:N (e.g. a=0.3:1:8).
+        #[arg(long, required_if_eq("law", "pfvsta"))]
+        y: Option<String>,
+        /// PFVSTA: the sample rate of the simulated loop, Hz.
+        #[arg(long, default_value_t = 10_000.0)]
+        rate: f64,
+        /// PFVSTA: the daemon's scan (its only one if absent).
+        #[arg(long)]
+        scan: Option<String>,
         /// κ grid A:B:N, N.
         #[arg(long, default_value = sweep::KAPPA_GRID)]
         kappa: String,
@@ -151,12 +171,12 @@ enum Command {
         /// Starting points KAPPA,EPS of the tuning paths.
         #[arg(long, num_args = 1.., default_values = sweep::FIG5_STARTS)]
         starts: Vec<String>,
-        /// Iterations per path.
+        /// Iterations per path (PFVSTA: 0 for none).
         #[arg(long, default_value_t = 15)]
         iterations: usize,
-        /// β, the damping of the update.
-        #[arg(long, default_value_t = 0.4)]
-        beta: f64,
+        /// β, the damping of the update (0.4 for ISMC, 0.5 for PFVSTA).
+        #[arg(long)]
+        beta: Option<f64>,
         #[command(flatten)]
         setup: Setup,
     },
@@ -205,8 +225,8 @@ enum Command {
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// β, as given to `tune`.
-        #[arg(long, default_value_t = 0.4)]
-        beta: f64,
+        #[arg(long)]
+        beta: Option<f64>,
         /// The daemon's config (else the one stored in the recording, else the shipped model).
         #[arg(long)]
         daemon_config: Option<PathBuf>,
@@ -224,7 +244,7 @@ enum Command {
 enum TuneLaw {
     /// κ, ε of the ISMC (seed 000).
     Ismc,
-    /// k1, a, h1, h2 of PFVSTA (seed 002), in simulation.
+    /// k1, a, h1, h2 of PFVSTA (seed 002).
     Pfvsta,
 }
 
@@ -436,27 +456,32 @@ fn run(cli: &Cli) -> Result<(), String> {
             json,
             law,
             rate,
+            scan,
             setup,
             commit,
         } => {
             if *law == TuneLaw::Pfvsta {
-                if !setup.simulate || *commit || from.is_some() {
-                    return Err(
-                        "tune --law pfvsta runs in simulation from the printed gains: \
-                                give --simulate, without --commit or --from"
-                            .into(),
-                    );
+                if from.is_some() || setup.profile.is_some() {
+                    return Err("tune --law pfvsta starts from the gains in force and runs the daemon's scan (--scan NAME): --from and --profile are ISMC's".into());
                 }
-                return pfvsta::tune(&pfvsta::Options {
-                    iterations: *iterations,
-                    beta: *beta,
-                    rate_hz: *rate,
-                    json: *json,
-                });
+                return pfvsta::tune(
+                    &cli.axis,
+                    &pfvsta::Options {
+                        iterations: *iterations,
+                        beta: beta.unwrap_or(pfvsta::BETA),
+                        rate_hz: *rate,
+                        json: *json,
+                        commit: *commit,
+                        simulate: setup.simulate,
+                        scan: scan.clone(),
+                        reset_law: setup.reset_law,
+                        daemon_config: setup.daemon_config.clone(),
+                    },
+                );
             }
             let opts = TuneOptions {
                 iterations: *iterations,
-                beta: *beta,
+                beta: beta.unwrap_or(tuning::BETA),
                 from: from.as_deref(),
                 json: *json,
                 commit: *commit,
@@ -464,6 +489,11 @@ fn run(cli: &Cli) -> Result<(), String> {
             return tune(&cli.axis, &opts, setup);
         }
         Command::Sweep {
+            law,
+            x,
+            y,
+            rate,
+            scan,
             kappa,
             eps,
             out,
@@ -472,6 +502,34 @@ fn run(cli: &Cli) -> Result<(), String> {
             beta,
             setup,
         } => {
+            if *law == TuneLaw::Pfvsta {
+                let axis = |a: &Option<String>, flag: &str| {
+                    pfvsta::parse_axis(a.as_deref().unwrap_or_default())
+                        .map_err(|e| format!("{flag} {e}"))
+                };
+                let o = pfvsta::Options {
+                    iterations: *iterations,
+                    beta: beta.unwrap_or(pfvsta::BETA),
+                    rate_hz: *rate,
+                    json: false,
+                    commit: false,
+                    simulate: setup.simulate,
+                    scan: scan.clone(),
+                    reset_law: setup.reset_law,
+                    daemon_config: setup.daemon_config.clone(),
+                };
+                let s = pfvsta::SweepOptions {
+                    x: axis(x, "--x")?,
+                    y: axis(y, "--y")?,
+                    out: out.clone(),
+                };
+                return pfvsta::sweep(&cli.axis, &o, &s);
+            }
+            if x.is_some() || y.is_some() {
+                return Err(
+                    "--x and --y are PFVSTA's (--law pfvsta); ISMC's grid is --kappa, --eps".into(),
+                );
+            }
             let sweep = sweep::Sweep {
                 kappas: sweep::parse_range(kappa).map_err(|e| format!("--kappa {e}"))?,
                 epss: sweep::parse_range(eps).map_err(|e| format!("--eps {e}"))?,
@@ -480,7 +538,7 @@ fn run(cli: &Cli) -> Result<(), String> {
                     .map(|s| sweep::parse_gains(s).map_err(|e| format!("--starts {e}")))
                     .collect::<Result<_, _>>()?,
                 iterations: *iterations,
-                beta: *beta,
+                beta: beta.unwrap_or(tuning::BETA),
             };
             let (mut exp, knowledge, where_) = experiments(&cli.axis, setup)?;
             return sweep::run(exp.as_mut(), &knowledge, &sweep, &where_, out);
@@ -492,13 +550,17 @@ fn run(cli: &Cli) -> Result<(), String> {
             json,
             skip_damaged,
         } => {
+            let rec = offline::Recording::read_all(files, *skip_damaged)?;
+            if rec.law.as_deref() == Some("pfvsta") {
+                let beta = beta.unwrap_or(pfvsta::BETA);
+                return pfvsta::offline(rec, beta, daemon_config.as_deref(), *json);
+            }
             let knowledge = daemon_config.as_deref().map(knowledge_from).transpose()?;
             let rows = offline::offline(
-                files,
+                rec,
                 knowledge,
                 &WaferExchange::default(),
-                *beta,
-                *skip_damaged,
+                beta.unwrap_or(tuning::BETA),
             )?;
             if *json {
                 println!("{}", serde_json::json!({ "iterations": rows }));

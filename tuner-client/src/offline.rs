@@ -5,9 +5,8 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use control::ismc::IsmcGains;
 use control::ismc::wafer_exchange::WaferExchange;
-use ipc_types::TraceSample;
+use ipc_types::{ParamSet, TraceSample};
 use recorder::codec::{Sample, Stream};
 use recorder::read::{End, Item, load, scan};
 
@@ -15,14 +14,50 @@ use crate::experiment::{CutError, LawKnowledge, Shape, cut, drop_superseded};
 use crate::tuning::{Row, Tuning};
 
 /// What a recording holds for the tuner.
-struct Recording {
-    trace: Vec<TraceSample>,
-    gains: BTreeMap<u64, IsmcGains>,
-    rate_hz: Option<f64>,
+pub(crate) struct Recording {
+    pub(crate) trace: Vec<TraceSample>,
+    /// The parameters of each gains version the daemon accepted.
+    pub(crate) gains: BTreeMap<u64, ParamSet>,
+    pub(crate) rate_hz: Option<f64>,
     /// The daemon's clock (recordings before protocol 4 have none: not lockstep).
-    clock: Option<String>,
-    law: Option<String>,
-    daemon_config: Option<(String, String)>,
+    pub(crate) clock: Option<String>,
+    pub(crate) law: Option<String>,
+    /// The daemon config's path and text.
+    pub(crate) daemon_config: Option<(String, String)>,
+}
+
+impl Recording {
+    /// The recordings `files`, read in order, as one: the trace (superseded records
+    /// dropped) and the gains of all, the metadata of the first.
+    pub(crate) fn read_all(
+        files: &[std::path::PathBuf],
+        skip_damaged: bool,
+    ) -> Result<Recording, String> {
+        let mut recs = files
+            .iter()
+            .map(|f| read(f, skip_damaged))
+            .collect::<Result<Vec<_>, _>>()?
+            .into_iter();
+        let mut all = recs.next().ok_or("no recording given")?;
+        for r in recs {
+            all.trace.extend(r.trace);
+            all.gains.extend(r.gains);
+        }
+        drop_superseded(&mut all.trace);
+        Ok(all)
+    }
+
+    /// The daemon's rate.
+    pub(crate) fn rate_hz(&self) -> Result<f64, String> {
+        self.rate_hz.ok_or_else(|| {
+            "the recording has no daemon metadata (its rate): was the daemon running?".into()
+        })
+    }
+
+    /// Whether the plant waited for each command (a lockstep daemon).
+    pub(crate) fn plant_waits(&self) -> bool {
+        self.clock.as_deref() == Some("lockstep")
+    }
 }
 
 /// Reads the tuner's streams of `path`. A damaged chunk is an error unless `skip_damaged`
@@ -45,11 +80,8 @@ fn read(path: &Path, skip_damaged: bool) -> Result<Recording, String> {
                     .flatten()
             }) {
                 Some(Sample::Trace(t)) => rec.trace.push(t),
-                // A reply without valid gains (another law) carries none to tune.
                 Some(Sample::Gains(g)) if g.accepted == 1 => {
-                    if let Ok(gains) = crate::ipc::ismc_gains(&g.params) {
-                        rec.gains.insert(g.version, gains);
-                    }
+                    rec.gains.insert(g.version, g.params);
                 }
                 _ => {}
             },
@@ -88,31 +120,21 @@ fn read(path: &Path, skip_damaged: bool) -> Result<Recording, String> {
     Ok(rec)
 }
 
-/// The updates of every tuning experiment in `files` (read in order), with `knowledge`
-/// if given, else the daemon config stored in the recording, else the shipped model.
-/// A recording with damaged chunks is refused unless `skip_damaged`.
+/// The updates of every ISMC tuning experiment in `rec`, with `knowledge` if given, else
+/// the daemon config stored in the recording, else the shipped model.
 pub fn offline(
-    files: &[std::path::PathBuf],
+    rec: Recording,
     knowledge: Option<LawKnowledge>,
     exp: &WaferExchange,
     beta: f64,
-    skip_damaged: bool,
 ) -> Result<Vec<Row>, String> {
-    let mut recs = files
-        .iter()
-        .map(|f| read(f, skip_damaged))
-        .collect::<Result<Vec<_>, _>>()?;
-    let first = recs.first_mut().ok_or("no recording given")?;
-    if let Some(law) = first.law.as_deref().filter(|l| !l.starts_with("ismc")) {
+    if let Some(law) = rec.law.as_deref().filter(|l| !l.starts_with("ismc")) {
         return Err(format!(
-            "the recorded daemon ran {law}: only ISMC has gains to tune"
+            "the recorded daemon ran {law}: this is ISMC's offline tuning (PFVSTA's: --law pfvsta)"
         ));
     }
-    let rate_hz = first
-        .rate_hz
-        .ok_or("the recording has no daemon metadata (its rate): was the daemon running?")?;
-    let plant_waits = first.clock.as_deref() == Some("lockstep");
-    let knowledge = match (knowledge, &first.daemon_config) {
+    let (rate_hz, plant_waits) = (rec.rate_hz()?, rec.plant_waits());
+    let knowledge = match (knowledge, &rec.daemon_config) {
         (Some(k), _) => k,
         (None, Some((path, text))) => {
             let dir = Path::new(path).parent().unwrap_or(Path::new("."));
@@ -120,20 +142,15 @@ pub fn offline(
         }
         (None, None) => LawKnowledge::shipped(),
     };
-    let mut trace = Vec::new();
-    let mut gains = BTreeMap::new();
-    for r in recs {
-        trace.extend(r.trace);
-        gains.extend(r.gains);
-    }
-    drop_superseded(&mut trace);
+    let (trace, gains) = (rec.trace, rec.gains);
     let shape = Shape::of(exp, 1.0 / rate_hz, plant_waits, knowledge.model.mass_kg());
     let mut tuning = Tuning::new(&knowledge, crate::tuning::config(beta)?)?;
     let mut rows = Vec::new();
     // Every stretch of one gains version is a candidate experiment.
     for seg in trace.chunk_by(|a, b| a.gains_version == b.gains_version) {
         let v = seg[0].gains_version;
-        let Some(&g) = gains.get(&v) else {
+        // A reply without valid gains (another law) carries none to tune.
+        let Some(g) = gains.get(&v).and_then(|p| crate::ipc::ismc_gains(p).ok()) else {
             eprintln!(
                 "tuner-client: gains version {v}: not in the recording's gains stream; skipped"
             );

@@ -1,19 +1,30 @@
-//! Fig. 5 as a picture: J(κ, ε) over the grid as coloured cells (log scale), the
-//! boundary-layer stability limit, and the tuning paths.
+//! Fig. 5 as a picture, for any two parameters: J over the grid as coloured cells (log
+//! scale), a line through the origin (ISMC's boundary-layer stability limit), and the
+//! tuning paths.
 
 use plotters::prelude::*;
 
-use crate::tuning::{Row, best};
-use control::ismc::self_tuning::Verdict;
-
-/// The grid: J at every (κ_i, ε_j).
+/// The grid: J at every (x_i, y_j).
 pub struct Grid<'a> {
-    /// κ values, N.
-    pub kappas: &'a [f64],
-    /// ε values, m/s.
-    pub epss: &'a [f64],
-    /// cost[i][j] at (κ_i, ε_j), m².
+    /// x values.
+    pub x: &'a [f64],
+    /// y values.
+    pub y: &'a [f64],
+    /// The axes' names with their units.
+    pub labels: (&'a str, &'a str),
+    /// cost[i][j] at (x_i, y_j), m².
     pub cost: &'a [Vec<f64>],
+}
+
+/// A tuning path in the grid's plane.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Path {
+    /// The accepted gains, in order (the first is the start).
+    pub accepted: Vec<(f64, f64)>,
+    /// The rejected tries.
+    pub rejected: Vec<(f64, f64)>,
+    /// The best gains.
+    pub best: Option<(f64, f64)>,
 }
 
 /// Cell edges halfway between grid points.
@@ -28,11 +39,11 @@ fn edges(v: &[f64], i: usize) -> (f64, f64) {
     (lo, hi)
 }
 
-/// Writes the PNG to `path`.
+/// Writes the PNG to `path`; `ratio` draws the line y = x / ratio.
 pub fn fig5(
     grid: &Grid<'_>,
-    paths: &[Vec<Row>],
-    kappa_over_eps_limit: Option<f64>,
+    paths: &[Path],
+    ratio: Option<f64>,
     title: &str,
     path: &std::path::Path,
 ) -> Result<(), Box<dyn std::error::Error>> {
@@ -47,8 +58,8 @@ pub fn fig5(
         (a.min(c.ln()), b.max(c.ln()))
     });
     let span = (ln_max - ln_min).max(1e-12);
-    let (k_lo, k_hi) = (grid.kappas[0], grid.kappas[grid.kappas.len() - 1]);
-    let (e_lo, e_hi) = (grid.epss[0], grid.epss[grid.epss.len() - 1]);
+    let (k_lo, k_hi) = (grid.x[0], grid.x[grid.x.len() - 1]);
+    let (e_lo, e_hi) = (grid.y[0], grid.y[grid.y.len() - 1]);
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 18))
         .margin(12)
@@ -57,8 +68,8 @@ pub fn fig5(
         .build_cartesian_2d(k_lo..k_hi, e_lo..e_hi)?;
     chart
         .configure_mesh()
-        .x_desc("κ [N]")
-        .y_desc("ε [m/s]")
+        .x_desc(grid.labels.0)
+        .y_desc(grid.labels.1)
         .draw()?;
     for (i, row) in grid.cost.iter().enumerate() {
         for (j, &c) in row.iter().enumerate() {
@@ -69,41 +80,32 @@ pub fn fig5(
             };
             // Low cost dark blue, high cost red.
             let colour = HSLColor(0.7 * (1.0 - x), 0.85, 0.3 + 0.3 * x);
-            let (k0, k1) = edges(grid.kappas, i);
-            let (e0, e1) = edges(grid.epss, j);
+            let (k0, k1) = edges(grid.x, i);
+            let (e0, e1) = edges(grid.y, j);
             chart.draw_series(std::iter::once(Rectangle::new(
                 [(k0, e0), (k1, e1)],
                 colour.filled(),
             )))?;
         }
     }
-    if let Some(limit) = kappa_over_eps_limit {
-        // κ/ε at the boundary-layer stability limit: to its right the loop chatters.
+    if let Some(limit) = ratio {
+        // ISMC: κ/ε at the boundary-layer stability limit; to its right the loop chatters.
         let line = [(limit * e_lo, e_lo), (limit * e_hi, e_hi)];
         chart.draw_series(DashedLineSeries::new(line, 8, 5, WHITE.stroke_width(2)))?;
     }
     for p in paths {
         // Accepted gains as a line, rejected tries as dots, × the start, ○ the best.
-        let accepted: Vec<(f64, f64)> = p
-            .iter()
-            .filter(|r| r.verdict == Verdict::Accepted)
-            .map(|r| (r.tried.kappa(), r.tried.eps()))
-            .collect();
-        chart.draw_series(LineSeries::new(accepted.clone(), WHITE.stroke_width(2)))?;
+        chart.draw_series(LineSeries::new(p.accepted.clone(), WHITE.stroke_width(2)))?;
         chart.draw_series(
-            p.iter()
-                .filter(|r| r.verdict == Verdict::Rejected)
-                .map(|r| Circle::new((r.tried.kappa(), r.tried.eps()), 2, WHITE.filled())),
+            p.rejected
+                .iter()
+                .map(|&r| Circle::new(r, 2, WHITE.filled())),
         )?;
-        if let Some(&start) = accepted.first() {
+        if let Some(&start) = p.accepted.first() {
             chart.draw_series(std::iter::once(Cross::new(start, 8, WHITE.stroke_width(3))))?;
         }
-        if let Some(b) = best(p) {
-            chart.draw_series(std::iter::once(Circle::new(
-                (b.tried.kappa(), b.tried.eps()),
-                7,
-                WHITE.stroke_width(3),
-            )))?;
+        if let Some(b) = p.best {
+            chart.draw_series(std::iter::once(Circle::new(b, 7, WHITE.stroke_width(3))))?;
         }
     }
     root.present()?;

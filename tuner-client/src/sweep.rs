@@ -2,14 +2,13 @@
 //! points, written as CSV, JSON and a PNG contour into one folder.
 
 use std::fmt::Write as _;
-use std::path::Path;
 
 use control::ismc::IsmcGains;
-use control::ismc::self_tuning::TunerConfig;
+use control::ismc::self_tuning::{TunerConfig, Verdict};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::experiment::{Experiment, LawKnowledge};
-use crate::plot::{Grid, fig5};
+use crate::plot::{Grid, Path, fig5};
 use crate::tuning::{Row, Tuning, best, tune};
 
 /// Fig. 5's grid: κ, N, and ε, m/s, as `A:B:N`.
@@ -66,7 +65,7 @@ pub struct Sweep {
     pub beta: f64,
 }
 
-fn bar(len: usize, what: &str) -> ProgressBar {
+pub(crate) fn bar(len: usize, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len as u64);
     pb.set_style(
         ProgressStyle::with_template("{prefix:>8} [{bar:40}] {pos}/{len} {msg}")
@@ -84,7 +83,7 @@ pub fn run(
     knowledge: &LawKnowledge,
     sweep: &Sweep,
     where_: &str,
-    dir: &Path,
+    dir: &std::path::Path,
 ) -> Result<(), String> {
     let cfg = crate::tuning::config(sweep.beta)?;
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
@@ -99,13 +98,31 @@ pub fn run(
     write("sweep.csv", &grid_csv(sweep, &cost))?;
     write("paths.csv", &paths_csv(&paths))?;
     write("sweep.json", &format!("{summary:#}\n"))?;
+    let points = |r: &Row| (r.tried.kappa(), r.tried.eps());
+    let drawn: Vec<Path> = paths
+        .iter()
+        .map(|p| Path {
+            accepted: p
+                .iter()
+                .filter(|r| r.verdict == Verdict::Accepted)
+                .map(points)
+                .collect(),
+            rejected: p
+                .iter()
+                .filter(|r| r.verdict == Verdict::Rejected)
+                .map(points)
+                .collect(),
+            best: best(p).map(points),
+        })
+        .collect();
     fig5(
         &Grid {
-            kappas: &sweep.kappas,
-            epss: &sweep.epss,
+            x: &sweep.kappas,
+            y: &sweep.epss,
+            labels: ("κ [N]", "ε [m/s]"),
             cost: &cost,
         },
-        &paths,
+        &drawn,
         limit,
         &format!("J(κ, ε), {where_} (blue low, red high); × start, ○ best, -- κ/ε limit"),
         &dir.join("sweep.png"),
@@ -255,7 +272,7 @@ fn print_summary(sweep: &Sweep, cost: &[Vec<f64>], paths: &[Vec<Row>], where_: &
     println!("paper (Fig. 5): minima around κ ≈ 115 N, ε ≈ 0.0045 m/s");
 }
 
-fn argmin(cost: &[Vec<f64>]) -> (usize, usize) {
+pub(crate) fn argmin(cost: &[Vec<f64>]) -> (usize, usize) {
     let mut at = (0, 0);
     for (i, row) in cost.iter().enumerate() {
         for (j, &c) in row.iter().enumerate() {

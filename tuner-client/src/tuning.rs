@@ -72,6 +72,9 @@ pub struct Row {
     pub first_cycle: u64,
 }
 
+/// β of `tune` and `offline` for ISMC unless given.
+pub const BETA: f64 = 0.4;
+
 /// The tuner's settings: damping β, the default trust region and Fig. 5's bounds.
 pub fn config(beta: f64) -> Result<TunerConfig, String> {
     if !(beta > 0.0 && beta <= 1.0) {

@@ -126,9 +126,38 @@ impl SuperTwisting {
         &self.params
     }
 
-    /// h1, h2 and Φ1 from the next step on, checked by [`check_switching`]; every state is
-    /// kept (the surface, its fractional memory, the integral of u_sw, e and y before).
-    pub(crate) fn set_switching(&mut self, h1: AccelGain, h2: AccelGain, switching: Switching) {
+    /// The rule for a live change of the surface's k1, k2, a and of h1, h2, Φ1 (ξ is fixed:
+    /// [`crate::law_params`]): the constructor's, and k1 > 0 only on a surface built with
+    /// its fractional term (the operator is allocated at construction, not in the loop).
+    pub(crate) fn check_live(
+        &self,
+        surface: SurfaceParams,
+        h1: AccelGain,
+        h2: AccelGain,
+        switching: Switching,
+    ) -> Result<(), GainsError> {
+        surface.check()?;
+        if surface.k1 > 0.0 && !self.surface.has_fractional_term() {
+            return Err(GainsError(
+                "k1 > 0 needs the fractional term, which this law was built without (k1 = 0): set k1 in the config and restart".into(),
+            ));
+        }
+        check_switching(h1, h2, switching)
+    }
+
+    /// k1, k2, a, h1, h2 and Φ1 from the next step on, checked by [`Self::check_live`];
+    /// every state is kept (the fractional operator's memory, the integral of u_sw, e and y
+    /// before): see [`Surface::set_coefficients`] for what the surface does with them.
+    pub(crate) fn set_live(
+        &mut self,
+        surface: SurfaceParams,
+        h1: AccelGain,
+        h2: AccelGain,
+        switching: Switching,
+    ) {
+        self.surface
+            .set_coefficients(surface.k1, surface.k2, surface.a);
+        self.params.surface = surface;
         self.params.h1 = h1;
         self.params.h2 = h2;
         self.params.switching = switching;
@@ -136,11 +165,7 @@ impl SuperTwisting {
 }
 
 /// The rule for h1, h2 and h3, at construction and for a live change.
-pub(crate) fn check_switching(
-    h1: AccelGain,
-    h2: AccelGain,
-    switching: Switching,
-) -> Result<(), GainsError> {
+fn check_switching(h1: AccelGain, h2: AccelGain, switching: Switching) -> Result<(), GainsError> {
     if !(h1.is_valid() && h2.is_valid()) {
         return Err(GainsError("h1 and h2 must be finite and >= 0".into()));
     }

@@ -69,16 +69,16 @@ impl PfvstaParam {
         Self::Xi,
     ];
 
-    /// The name in the tables and the JSON.
+    /// The name in the tables and the JSON, the law's own ([`crate::law_params`]).
     pub fn name(self) -> &'static str {
         match self {
             Self::K1 => "k1",
             Self::K2 => "k2",
             Self::A => "a",
-            Self::H1Base => "h1.base",
-            Self::H1PerAccel => "h1.per_accel",
-            Self::H2Base => "h2.base",
-            Self::H2PerAccel => "h2.per_accel",
+            Self::H1Base => "h1_base",
+            Self::H1PerAccel => "h1_per_accel",
+            Self::H2Base => "h2_base",
+            Self::H2PerAccel => "h2_per_accel",
             Self::Xi => "xi",
         }
     }
@@ -117,6 +117,9 @@ impl PfvstaParam {
 /// first sample of the run (the law's state starts there).
 #[derive(Debug, Clone, Copy)]
 pub struct Signals<'a> {
+    /// The first sample the parameters are in force (0 in simulation; on the machine the
+    /// trial's first cycle, after the law's reset): the tangent is 0 before it.
+    pub first_tried: usize,
     /// The error the law saw, r − y_measured (the trace's sign), m.
     pub error_m: &'a [f64],
     /// The law's s, m/s.
@@ -128,6 +131,7 @@ pub struct Signals<'a> {
 impl<'a> From<&'a Trace> for Signals<'a> {
     fn from(t: &'a Trace) -> Self {
         Self {
+            first_tried: 0,
             error_m: &t.e_m,
             sliding: &t.sliding,
             accel_mps2: &t.a_mps2,
@@ -264,8 +268,13 @@ pub fn sensitivities(
         };
         f_prev = f;
         for (d, o) in dirs.iter_mut().zip(&mut out) {
-            // The tangent of the trace's r − y is −η.
-            o.push(-d.step(&pt, spec, period_s, plant, k == 0));
+            // Before the parameters are in force nothing depends on them. The tangent of the
+            // trace's r − y is −η.
+            let eta = match k >= signals.first_tried {
+                true => d.step(&pt, spec, period_s, plant, k == signals.first_tried),
+                false => 0.0,
+            };
+            o.push(-eta);
         }
     }
     Ok(out)

@@ -58,7 +58,7 @@ impl SurfaceParams {
         }
     }
 
-    fn check(&self) -> Result<(), GainsError> {
+    pub(crate) fn check(&self) -> Result<(), GainsError> {
         let ok = |x: f64| x.is_finite() && x >= 0.0;
         if !(ok(self.k1) && ok(self.k2)) {
             return Err(GainsError(format!(
@@ -119,6 +119,24 @@ impl Surface {
     /// The coefficients.
     pub fn params(&self) -> &SurfaceParams {
         &self.params
+    }
+
+    /// Whether the fractional operator was built (k1 > 0 at construction): only then can a
+    /// live k1 be above 0.
+    pub fn has_fractional_term(&self) -> bool {
+        self.fractional.is_some()
+    }
+
+    /// k1, k2 and a from the next step on (ξ is the operator's and stays), checked by
+    /// [`SurfaceParams::check`] and with k1 = 0 unless [`Self::has_fractional_term`]. The
+    /// operator's memory is kept: k1 scales its output from now on (s moves by Δk1·F at
+    /// once, F's rate does not see the change), and the past inputs sig(e)^a it holds keep
+    /// the old a, the new a shaping only the inputs from now on; the power term k2 sig(e)^{1/a}
+    /// takes both at once.
+    pub(crate) fn set_coefficients(&mut self, k1: f64, k2: f64, a: f64) {
+        self.params.k1 = k1;
+        self.params.k2 = k2;
+        self.params.a = a;
     }
 
     /// s and the u_eq terms for error `e_m` and its rate `e_dot_mps`.

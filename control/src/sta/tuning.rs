@@ -395,12 +395,8 @@ pub struct Tuning {
 impl ScanTuning {
     /// The scan of `model` under `scan`; the sensitivities use the model's nominal plant.
     pub fn new(model: &Seed002, scan: ScanExperiment) -> Result<Self, TuningError> {
-        let nominal = Seed002 {
-            plant: model.nominal,
-            ..model.clone()
-        };
         Ok(Self {
-            nominal_plant: nominal.plant_fixed(scan.period_s)?,
+            nominal_plant: nominal_plant(model, scan.period_s)?,
             model: model.clone(),
             scan,
         })
@@ -438,52 +434,41 @@ impl ScanTuning {
         smoothing: Smoothing,
     ) -> Result<Measured, TuningError> {
         let run = self.run(spec)?;
-        let full = sensitivities(
+        let window: Vec<usize> = (0..run.trace.e_m.len())
+            .filter(|&k| Self::in_window(&run, k))
+            .collect();
+        let (e_m, columns) = windowed(
             Signals::from(&run.trace),
+            &window,
             spec,
             self.scan.period_s,
             &self.nominal_plant,
             params,
             smoothing,
         )?;
-        let window: Vec<usize> = (0..run.trace.e_m.len())
-            .filter(|&k| Self::in_window(&run, k))
-            .collect();
-        let pick = |v: &[f64]| window.iter().map(|&k| v[k]).collect::<Vec<f64>>();
-        Ok(Measured {
-            e_m: pick(&run.trace.e_m),
-            columns: full.iter().map(|c| pick(c)).collect(),
-            run,
-        })
+        Ok(Measured { run, e_m, columns })
     }
 
-    /// `iterations` experiments of the self-tuning loop from `start`; `on_iteration` sees
-    /// each row as it is made (a progress bar).
+    /// `iterations` simulated experiments of the self-tuning loop from `start` ([`tune`]).
     pub fn tune(
         &self,
         start: PfvstaSpec,
         tuned: &[Tuned],
         cfg: &TunerConfig,
         iterations: usize,
-        mut on_iteration: impl FnMut(&Iteration),
+        on_iteration: impl FnMut(&Iteration),
     ) -> Result<Tuning, TuningError> {
-        let mut tuner = SelfTuner::new(*cfg, tuned.to_vec());
-        let params = tuner.params();
-        let mut spec = start;
-        let mut rows = Vec::with_capacity(iterations);
-        for _ in 0..iterations {
-            let m = self.measure(&spec, &params, cfg.smoothing)?;
-            let row = tuner.observe(spec, &m.e_m, m.columns);
-            spec = row.next;
-            on_iteration(&row);
-            rows.push(row);
-        }
-        let (best, best_cost) = tuner.best().unwrap_or((start, f64::INFINITY));
-        Ok(Tuning {
-            iterations: rows,
-            best,
-            best_cost,
-        })
+        tune(
+            start,
+            tuned,
+            cfg,
+            iterations,
+            |spec, params| {
+                self.measure(spec, params, cfg.smoothing)
+                    .map(|m| (m.e_m, m.columns))
+            },
+            on_iteration,
+        )
     }
 
     /// θ ∂J/∂θ for every parameter at `spec`: from the sensitivities (None for ξ) and by
@@ -525,6 +510,66 @@ impl ScanTuning {
             })
             .collect()
     }
+}
+
+/// `iterations` experiments of the self-tuning loop from `start`, each measured by `measure`
+/// (in simulation or on the machine: the windowed error and its sensitivities to the
+/// parameters asked, as [`windowed`] gives them); `on_iteration` sees each row as it is made
+/// (a progress bar).
+pub fn tune<E>(
+    start: PfvstaSpec,
+    tuned: &[Tuned],
+    cfg: &TunerConfig,
+    iterations: usize,
+    mut measure: impl FnMut(&PfvstaSpec, &[PfvstaParam]) -> Result<(Vec<f64>, Vec<Vec<f64>>), E>,
+    mut on_iteration: impl FnMut(&Iteration),
+) -> Result<Tuning, E> {
+    let mut tuner = SelfTuner::new(*cfg, tuned.to_vec());
+    let params = tuner.params();
+    let mut spec = start;
+    let mut rows = Vec::with_capacity(iterations);
+    for _ in 0..iterations {
+        let (e, columns) = measure(&spec, &params)?;
+        let row = tuner.observe(spec, &e, columns);
+        spec = row.next;
+        on_iteration(&row);
+        rows.push(row);
+    }
+    let (best, best_cost) = tuner.best().unwrap_or((start, f64::INFINITY));
+    Ok(Tuning {
+        iterations: rows,
+        best,
+        best_cost,
+    })
+}
+
+/// The plant the sensitivities run through: `model`'s nominal one, at `period_s`.
+pub fn nominal_plant(model: &Seed002, period_s: f64) -> Result<FixedSs<2>, TuningError> {
+    let nominal = Seed002 {
+        plant: model.nominal,
+        ..model.clone()
+    };
+    Ok(nominal.plant_fixed(period_s)?)
+}
+
+/// What one experiment gives the tuner, simulated or on the machine: the error r − y over
+/// the samples `window` of a run (indices into `signals`) and its sensitivities to
+/// `params` there, for PFVSTA `spec` at `period_s` through `plant`.
+pub fn windowed(
+    signals: Signals<'_>,
+    window: &[usize],
+    spec: &PfvstaSpec,
+    period_s: f64,
+    plant: &FixedSs<2>,
+    params: &[PfvstaParam],
+    smoothing: Smoothing,
+) -> Result<(Vec<f64>, Vec<Vec<f64>>), TuningError> {
+    let full = sensitivities(signals, spec, period_s, plant, params, smoothing)?;
+    let pick = |v: &[f64]| window.iter().map(|&k| v[k]).collect::<Vec<f64>>();
+    Ok((
+        pick(signals.error_m),
+        full.iter().map(|c| pick(c)).collect(),
+    ))
 }
 
 /// How J moves with one parameter.
