@@ -13,6 +13,11 @@
 //!
 //! `cargo run --release -p control --example pfvsta_fig5 -- [--rate 10000|5000] [--noise-m SIGMA]`
 
+// Each example reads only the flags it takes.
+#[allow(dead_code)]
+#[path = "common/args.rs"]
+mod args;
+
 use control::Setpoint;
 use control::models::seed002;
 use control::scan::ErrorStats;
@@ -86,34 +91,6 @@ impl Pulses {
     }
 }
 
-struct Args {
-    rate_hz: f64,
-    noise_std_m: f64,
-}
-
-fn parse_args() -> Result<Args, String> {
-    let mut args = Args {
-        rate_hz: 10_000.0,
-        noise_std_m: 1e-8,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(a) = it.next() {
-        let mut value = |name: &str| -> Result<f64, String> {
-            let v = it.next().ok_or(format!("{name} needs a value"))?;
-            v.parse().map_err(|_| format!("{name}: not a number: {v}"))
-        };
-        match a.as_str() {
-            "--rate" => args.rate_hz = value("--rate")?,
-            "--noise-m" => args.noise_std_m = value("--noise-m")?,
-            other => return Err(format!("unknown argument {other}")),
-        }
-    }
-    if args.rate_hz != 10_000.0 && args.rate_hz != 5_000.0 {
-        return Err(format!("--rate takes 10000 or 5000, got {}", args.rate_hz));
-    }
-    Ok(args)
-}
-
 fn main() {
     if let Err(e) = run() {
         eprintln!("pfvsta_fig5: {e}");
@@ -122,7 +99,7 @@ fn main() {
 }
 
 fn run() -> Result<(), Box<dyn std::error::Error>> {
-    let args = parse_args()?;
+    let args = args::parse(&["--rate", "--noise-m"])?;
     let model = seed002();
     let period_s = 1.0 / args.rate_hz;
     println!(

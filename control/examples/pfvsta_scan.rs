@@ -12,6 +12,11 @@
 //! `cargo run --release -p control --example pfvsta_scan -- [--rate 10000|5000] [--json]
 //!  [--noise-m SIGMA] [--no-step]`
 
+// Each example reads only the flags it takes.
+#[allow(dead_code)]
+#[path = "common/args.rs"]
+mod args;
+
 use control::any_law::{CgstaSpec, FcgstaSpec, IsmcSpec, LawSpec, LvgstaSpec, PfvstaSpec};
 use control::models::seed002;
 use control::scan::ScanPhase;
@@ -30,40 +35,6 @@ const STEP_WINDOW_S: f64 = 0.1;
 /// t_p/t_s is the time after the last exit from ±BAND_M.
 const BAND_M: f64 = 1e-6;
 
-struct Args {
-    rate_hz: f64,
-    json: bool,
-    noise_std_m: f64,
-    step: bool,
-}
-
-fn parse_args() -> Result<Args, String> {
-    let mut args = Args {
-        rate_hz: 10_000.0,
-        json: false,
-        noise_std_m: 1e-8,
-        step: true,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(a) = it.next() {
-        let mut value = |name: &str| -> Result<f64, String> {
-            let v = it.next().ok_or(format!("{name} needs a value"))?;
-            v.parse().map_err(|_| format!("{name}: not a number: {v}"))
-        };
-        match a.as_str() {
-            "--json" => args.json = true,
-            "--no-step" => args.step = false,
-            "--rate" => args.rate_hz = value("--rate")?,
-            "--noise-m" => args.noise_std_m = value("--noise-m")?,
-            other => return Err(format!("unknown argument {other}")),
-        }
-    }
-    if args.rate_hz != 10_000.0 && args.rate_hz != 5_000.0 {
-        return Err(format!("--rate takes 10000 or 5000, got {}", args.rate_hz));
-    }
-    Ok(args)
-}
-
 fn main() {
     if let Err(e) = run() {
         eprintln!("pfvsta_scan: {e}");
@@ -72,7 +43,7 @@ fn main() {
 }
 
 fn run() -> Result<(), Box<dyn std::error::Error>> {
-    let args = parse_args()?;
+    let args = args::parse(&["--rate", "--noise-m", "--json", "--no-step"])?;
     let model = seed002();
     let exp = ScanExperiment {
         period_s: 1.0 / args.rate_hz,
@@ -165,7 +136,7 @@ fn summary(run: &ScanRun) -> serde_json::Value {
     })
 }
 
-fn print_table(args: &Args, runs: &[(&str, ScanRun)]) {
+fn print_table(args: &args::Args, runs: &[(&str, ScanRun)]) {
     println!(
         "Seed 002, Fig. 6: scan at {} Hz, noise σ = {:.1e} m, step {} V at the input{}",
         args.rate_hz,

@@ -2,7 +2,7 @@
 //! against LVGSTA and FCGSTA with theirs.
 //!
 //! The tuner ([`control::sta::tuning`]) runs the scan of `tuning_scan` (its own noise seed) and
-//! minimises J = Σ e² over the scanning phases (e measured); the table is then taken on
+//! minimises J = Σ e² over the moving phases, A/D and scan (e measured); the table is then taken on
 //! the scan of `pfvsta_scan` (noise seed CHECK_SEED, a different noise sample) at several
 //! noise levels, with the true error e = p − r per phase, so no gain is tuned to one phase
 //! or one noise sample. First the normalised sensitivities |θ ∂J/∂θ|/J at the printed gains
@@ -10,6 +10,11 @@
 //!
 //! `cargo run --release -p control --example pfvsta_tune -- [--rate 10000|5000] [--json]
 //!  [--noise-m SIGMA] [--iterations N]`
+
+// Each example reads only the flags it takes.
+#[allow(dead_code)]
+#[path = "common/args.rs"]
+mod args;
 
 use control::any_law::LawSpec;
 use control::models::seed002;
@@ -30,40 +35,6 @@ const FD_STEP: f64 = 1e-3;
 const BASELINES: [&str; 2] = ["LVGSTA", "FCGSTA"];
 const PHASES: [ScanPhase; 3] = [ScanPhase::Idle, ScanPhase::AccelDecel, ScanPhase::Scan];
 
-struct Args {
-    rate_hz: f64,
-    json: bool,
-    noise_std_m: f64,
-    iterations: usize,
-}
-
-fn parse_args() -> Result<Args, String> {
-    let mut args = Args {
-        rate_hz: 10_000.0,
-        json: false,
-        noise_std_m: 1e-8,
-        iterations: 30,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(a) = it.next() {
-        let mut value = |name: &str| -> Result<f64, String> {
-            let v = it.next().ok_or(format!("{name} needs a value"))?;
-            v.parse().map_err(|_| format!("{name}: not a number: {v}"))
-        };
-        match a.as_str() {
-            "--json" => args.json = true,
-            "--rate" => args.rate_hz = value("--rate")?,
-            "--noise-m" => args.noise_std_m = value("--noise-m")?,
-            "--iterations" => args.iterations = value("--iterations")? as usize,
-            other => return Err(format!("unknown argument {other}")),
-        }
-    }
-    if args.rate_hz != 10_000.0 && args.rate_hz != 5_000.0 {
-        return Err(format!("--rate takes 10000 or 5000, got {}", args.rate_hz));
-    }
-    Ok(args)
-}
-
 fn main() {
     if let Err(e) = run() {
         eprintln!("pfvsta_tune: {e}");
@@ -72,7 +43,7 @@ fn main() {
 }
 
 fn run() -> Result<(), Box<dyn std::error::Error>> {
-    let args = parse_args()?;
+    let args = args::parse(&["--rate", "--noise-m", "--json", "--iterations"])?;
     let model = seed002();
     let LawSpec::Pfvsta(printed) = model.fig6_printed["PFVSTA"] else {
         return Err("the model file's PFVSTA gains are not PFVSTA's".into());
@@ -139,7 +110,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
             .collect();
         let out = json!({
             "rate_hz": args.rate_hz, "tune_noise_std_m": args.noise_std_m, "tune_noise_seed": tuning.scan().noise_seed,
-            "cost": "J = sum of e_measured^2 over the scanning phases, m^2",
+            "cost": "J = sum of e_measured^2 over the moving phases (A/D and scan), m^2",
             "sensitivities": sens, "config": cfg, "tuned_params": tuned_params(&printed),
             "printed": printed, "iterations": tuned.iterations,
             "best": {"gains": tuned.best, "cost": tuned.best_cost}, "checks": checks,
@@ -164,14 +135,14 @@ fn summary(run: &ScanRun) -> serde_json::Value {
 }
 
 fn print_report(
-    args: &Args,
+    args: &args::Args,
     sens: &[CostSensitivity],
     tuned: &Tuning,
     checks: &[(f64, Vec<(&str, ScanRun)>)],
 ) {
     println!(
         "PFVSTA self-tuning on the seed-002 scan at {} Hz: tuned with noise σ = {:.0e} m (seed {}), \
-         J = Σ e_measured² over the scanning phases",
+         J = Σ e_measured² over the moving phases (A/D and scan)",
         args.rate_hz,
         args.noise_std_m,
         tuning_scan(1.0).noise_seed

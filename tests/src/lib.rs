@@ -415,6 +415,13 @@ pub fn tuner(axis: &str, args: &[&str]) -> (bool, String) {
     (out.status.success(), text)
 }
 
+/// `tuner-client gains get --json`: the gains in force, their version and the committed one.
+pub fn gains_json(axis: &str) -> serde_json::Value {
+    let (ok, text) = tuner(axis, &["gains", "get", "--json"]);
+    assert!(ok, "{text}");
+    serde_json::from_str(text.trim()).expect("gains JSON")
+}
+
 /// The daemon's status as JSON (waits up to `timeout` for a daemon to answer).
 pub fn status(axis: &str, timeout: Duration) -> serde_json::Value {
     let t0 = Instant::now();

@@ -9,12 +9,6 @@ use servo_tests::*;
 const ENVELOPE: &str =
     "\n[gain_envelope]\nkappa_min = 0.0\nkappa_max = 500.0\neps_min = 1e-4\neps_max = 1.0\n";
 
-fn gains_json(axis: &str) -> serde_json::Value {
-    let (ok, text) = tuner(axis, &["gains", "get", "--json"]);
-    assert!(ok, "{text}");
-    serde_json::from_str(text.trim()).expect("gains JSON")
-}
-
 #[test]
 fn gains_set_takes_effect_at_a_cycle_boundary_and_bad_gains_are_refused() {
     let axis = axis("gains-live");

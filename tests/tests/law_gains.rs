@@ -21,12 +21,6 @@ const SCAN: &str = "\n[scans.long]\nidle_s = 0.05\nad_s = 0.012\nscan_s = 10.0\n
 const K_NOMINAL: f64 = 4.0;
 const PERIOD_S: f64 = 1e-4;
 
-fn gains_json(axis: &str) -> serde_json::Value {
-    let (ok, text) = tuner(axis, &["gains", "get", "--json"]);
-    assert!(ok, "{text}");
-    serde_json::from_str(text.trim()).expect("gains JSON")
-}
-
 /// u_sw at `now` from the integral the cycle before left, with gains h1, h2: the law's (10)
 /// in backward Euler, z(k) = z(k−1) + ΔT h2 Φ2(s(k))/K̄, u_sw = −h1 Φ1(s(k))/K̄ − z(k).
 fn u_sw(

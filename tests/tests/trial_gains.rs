@@ -13,12 +13,6 @@ const LEASE_NS: u64 = 1_000_000_000;
 const RENEW_NS: u64 = LEASE_NS / 4;
 const PERIOD_NS: u64 = 200_000;
 
-fn gains_json(axis: &str) -> serde_json::Value {
-    let (ok, text) = tuner(axis, &["gains", "get", "--json"]);
-    assert!(ok, "{text}");
-    serde_json::from_str(text.trim()).expect("gains JSON")
-}
-
 #[test]
 fn kill9_of_the_tuner_mid_experiment_brings_the_committed_gains_back_within_the_lease() {
     let _rt = realtime_turn();

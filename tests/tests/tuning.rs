@@ -236,9 +236,7 @@ fn a_stall_injected_in_a_realtime_session_repeats_its_experiment_and_offline_giv
     let live: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     // Without --commit the session's trials end: the committed (configured) gains are back,
     // and the best is offered for `gains commit`.
-    let (ok, text) = tuner(&axis, &["gains", "get", "--json"]);
-    assert!(ok, "{text}");
-    let g: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    let g = gains_json(&axis);
     assert_eq!(
         (g["kappa"].as_f64(), g["trial"].as_bool()),
         (Some(40.0), Some(false)),

@@ -332,7 +332,8 @@ pub struct ScanCut {
     pub sliding: Vec<f64>,
     /// The reference acceleration, m/s².
     pub accel_mps2: Vec<f64>,
-    /// The scan's constant-velocity samples (seed 002's scan error), as indices.
+    /// The scan's moving samples (A/D and constant velocity: the tuner's cost window,
+    /// `control::sta::tuning`), as indices.
     pub window: Vec<usize>,
 }
 
@@ -393,7 +394,7 @@ pub fn cut_scan(
                 window,
             });
         }
-        if started && s.v_mps != 0.0 && s.a_mps2 == 0.0 {
+        if started && (s.v_mps != 0.0 || s.a_mps2 != 0.0) {
             window.push(i);
         }
     }

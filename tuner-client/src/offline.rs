@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use control::ismc::wafer_exchange::WaferExchange;
-use ipc_types::{ParamSet, TraceSample};
+use ipc_types::{ParamSet, TraceSample, trace_flags};
 use recorder::codec::{Sample, Stream};
 use recorder::read::{End, Item, load, scan};
 
@@ -57,6 +57,41 @@ impl Recording {
     /// Whether the plant waited for each command (a lockstep daemon).
     pub(crate) fn plant_waits(&self) -> bool {
         self.clock.as_deref() == Some("lockstep")
+    }
+
+    /// The trials a live session ran again, each with the version that did: a trial
+    /// followed by the next trial of the very same parameters. The live tuner runs a trial it
+    /// found disturbed again under a new version, also when what disturbed it (trace samples
+    /// lost to the tuner) left the recording whole, and never proposes the gains it just
+    /// tried otherwise (`tuning::tune` stops there), so of such a run only the last is the
+    /// experiment it took.
+    pub(crate) fn repeated_trials(&self) -> BTreeMap<u64, u64> {
+        let trials: Vec<u64> = self
+            .trace
+            .chunk_by(|a, b| a.gains_version == b.gains_version)
+            .filter(|seg| seg[0].flags & trace_flags::TRIAL != 0)
+            .map(|seg| seg[0].gains_version)
+            .collect();
+        trials
+            .windows(2)
+            .filter(|w| {
+                let (a, b) = (self.gains.get(&w[0]), self.gains.get(&w[1]));
+                w[0] != w[1] && a.is_some() && a == b
+            })
+            .map(|w| (w[0], w[1]))
+            .collect()
+    }
+
+    /// Says why trial `v` (from `cycle`) is not an experiment offline if the live session ran
+    /// it again.
+    pub(crate) fn run_again(repeated: &BTreeMap<u64, u64>, v: u64, cycle: u64) -> bool {
+        let Some(again) = repeated.get(&v) else {
+            return false;
+        };
+        eprintln!(
+            "tuner-client: gains version {v} (from cycle {cycle}): skipped: the live tuner ran it again as version {again}"
+        );
+        true
     }
 }
 
@@ -142,6 +177,7 @@ pub fn offline(
         }
         (None, None) => LawKnowledge::shipped(),
     };
+    let repeated = rec.repeated_trials();
     let (trace, gains) = (rec.trace, rec.gains);
     let shape = Shape::of(exp, 1.0 / rate_hz, plant_waits, knowledge.model.mass_kg());
     let mut tuning = Tuning::new(&knowledge, crate::tuning::config(beta)?)?;
@@ -149,6 +185,9 @@ pub fn offline(
     // Every stretch of one gains version is a candidate experiment.
     for seg in trace.chunk_by(|a, b| a.gains_version == b.gains_version) {
         let v = seg[0].gains_version;
+        if Recording::run_again(&repeated, v, seg[0].cycle) {
+            continue;
+        }
         // A reply without valid gains (another law) carries none to tune.
         let Some(g) = gains.get(&v).and_then(|p| crate::ipc::ismc_gains(p).ok()) else {
             eprintln!(
@@ -174,4 +213,70 @@ pub fn offline(
         return Err("no tuning experiment in the recording (a gains change followed by a move and its window)".into());
     }
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A trace of `versions`, each 3 cycles of trial gains with `kappa` as given.
+    fn recording(versions: &[(u64, f64)]) -> Recording {
+        let mut rec = Recording {
+            trace: Vec::new(),
+            gains: BTreeMap::new(),
+            rate_hz: Some(5000.0),
+            clock: None,
+            law: None,
+            daemon_config: None,
+        };
+        for (i, &(v, kappa)) in versions.iter().enumerate() {
+            let g = control::ismc::IsmcGains::new(kappa, 0.01).unwrap();
+            rec.gains.insert(v, crate::ipc::ismc_params(g));
+            for k in 0..3 {
+                rec.trace.push(TraceSample {
+                    cycle: (3 * i + k) as u64,
+                    gains_version: v,
+                    flags: trace_flags::TRIAL,
+                    ..at_rest()
+                });
+            }
+        }
+        rec
+    }
+
+    /// A sample of an axis at rest, of no version.
+    fn at_rest() -> TraceSample {
+        TraceSample {
+            cycle: 0,
+            timestamp_ns: 0,
+            r_m: 0.0,
+            v_mps: 0.0,
+            a_mps2: 0.0,
+            y_m: 0.0,
+            e_m: 0.0,
+            sliding: 0.0,
+            u_ff_n: 0.0,
+            u_fb_n: 0.0,
+            u_sw_n: 0.0,
+            u_n: 0.0,
+            gains_version: 0,
+            profile_start_cycle: 0,
+            state: 0,
+            flags: 0,
+            wake_ns: 0,
+            command_delay_ns: 0,
+            u_exc_n: 0.0,
+        }
+    }
+
+    #[test]
+    fn a_trial_followed_by_one_of_the_same_gains_was_run_again_and_only_the_last_counts() {
+        // 3 and 4 repeat 2; 5 is new gains; 6 goes back to 2's gains, a new experiment.
+        let rec = recording(&[(2, 50.0), (3, 50.0), (4, 50.0), (5, 60.0), (6, 50.0)]);
+        let again = rec.repeated_trials();
+        assert_eq!(again, BTreeMap::from([(2, 3), (3, 4)]));
+        assert!(Recording::run_again(&again, 2, 0));
+        assert!(!Recording::run_again(&again, 4, 6));
+        assert!(!Recording::run_again(&again, 6, 12));
+    }
 }

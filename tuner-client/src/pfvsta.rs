@@ -290,6 +290,7 @@ pub fn offline(
     };
     let plant = nominal_plant(&seed002(), period_s).map_err(|e| e.to_string())?;
     let mass = 1.0 / law.nominal.k;
+    let repeated = rec.repeated_trials();
     let trace = &rec.trace;
     let mut tuner: Option<SelfTuner> = None;
     let mut rows = Vec::new();
@@ -298,7 +299,7 @@ pub fn offline(
     for seg in trace.chunk_by(|a, b| a.gains_version == b.gains_version) {
         end += seg.len();
         let (v, c) = (seg[0].gains_version, seg[0].cycle);
-        if seg[0].flags & trace_flags::TRIAL == 0 {
+        if seg[0].flags & trace_flags::TRIAL == 0 || Recording::run_again(&repeated, v, c) {
             continue;
         }
         let Some(set) = rec.gains.get(&v) else {

@@ -212,7 +212,8 @@ impl Tuning {
     }
 }
 
-/// Runs `iterations` experiments from `start`; `on_row` sees each row as it is made.
+/// Runs up to `iterations` experiments from `start` (fewer if the update proposes the gains
+/// just tried); `on_row` sees each row as it is made.
 pub fn tune(
     exp: &mut dyn Experiment,
     mut tuning: Tuning,
@@ -225,8 +226,14 @@ pub fn tune(
     for _ in 0..iterations {
         let row = tuning.observe(&exp.run(gains)?);
         on_row(&row);
+        let converged = row.next == gains;
         gains = row.next;
         rows.push(row);
+        // Nothing is left to learn; and so a trial followed by one of the same gains is a
+        // live tuner's repeat of a disturbed run, which is how offline tells them.
+        if converged {
+            break;
+        }
     }
     Ok(rows)
 }

@@ -3,9 +3,12 @@
 //! ([`crate::ismc::self_tuning`]), over any subset of the law's coefficients.
 //!
 //! The experiment is the scan of Fig. 6 with its noise and step ([`ScanExperiment`]); the
-//! cost is J = Σ e² over the scanning phases, e = r − y_measured, the error the loop and a
-//! live tuner see (its gradient is unbiased: the noise of sample k is independent of the
-//! sensitivity of sample k, which only past noise reaches). The sensitivities are computed
+//! cost is J = Σ e² over the moving phases (A/D and scan, every sample weighted alike),
+//! e = r − y_measured, the error the loop and a live tuner see (its gradient is unbiased:
+//! the noise of sample k is independent of the sensitivity of sample k, which only past
+//! noise reaches). The A/D phases are in it so that no phase is tuned at another's cost:
+//! with the scanning phases alone the tuner lowered the scan's error by weakening h1, h2,
+//! and over IPC the A/D error grew 6× (15 to 90 nm at 10 kHz, 36 to 133 nm at 5 kHz). The sensitivities are computed
 //! on the nominal plant K̄, T̄v the law is designed on, as a live tuner must.
 //!
 //! The update: with P the sensitivities over the window, each column scaled by its
@@ -355,7 +358,7 @@ pub fn tuning_scan(period_s: f64) -> ScanExperiment {
 }
 
 /// The tuning experiment: the seed-002 scan under `scan`'s conditions, the cost over its
-/// scanning phases and the sensitivities on the nominal plant.
+/// moving phases and the sensitivities on the nominal plant.
 #[derive(Debug, Clone)]
 pub struct ScanTuning {
     model: Seed002,
@@ -413,9 +416,9 @@ impl ScanTuning {
         Ok(self.scan.run(&self.model, &mut law)?)
     }
 
-    /// Whether sample `k` of `run` is in the cost window (a scanning phase).
+    /// Whether sample `k` of `run` is in the cost window (a moving phase: A/D or scan).
     fn in_window(run: &ScanRun, k: usize) -> bool {
-        run.profile.phase(run.trace.t_s[k]) == ScanPhase::Scan
+        run.profile.phase(run.trace.t_s[k]) != ScanPhase::Idle
     }
 
     /// J of `run`, m².
@@ -512,7 +515,8 @@ impl ScanTuning {
     }
 }
 
-/// `iterations` experiments of the self-tuning loop from `start`, each measured by `measure`
+/// Up to `iterations` experiments of the self-tuning loop from `start` (fewer if the update
+/// proposes the gains just tried), each measured by `measure`
 /// (in simulation or on the machine: the windowed error and its sensitivities to the
 /// parameters asked, as [`windowed`] gives them); `on_iteration` sees each row as it is made
 /// (a progress bar).
@@ -531,9 +535,15 @@ pub fn tune<E>(
     for _ in 0..iterations {
         let (e, columns) = measure(&spec, &params)?;
         let row = tuner.observe(spec, &e, columns);
+        let converged = row.next == spec;
         spec = row.next;
         on_iteration(&row);
         rows.push(row);
+        // Nothing is left to learn; and so a trial followed by one of the same gains is a
+        // live tuner's repeat of a disturbed run, which is how offline tells them.
+        if converged {
+            break;
+        }
     }
     let (best, best_cost) = tuner.best().unwrap_or((start, f64::INFINITY));
     Ok(Tuning {
