@@ -422,6 +422,14 @@ pub fn gains_json(axis: &str) -> serde_json::Value {
     serde_json::from_str(text.trim()).expect("gains JSON")
 }
 
+/// Whether a `tune --json` table `rows` ran all `n` experiments, or fewer because the
+/// update proposed the very gains just tried (the tuner stops there, converged).
+pub fn all_or_converged(rows: &serde_json::Value, n: usize) -> bool {
+    let rows = rows.as_array().map(Vec::as_slice).unwrap_or_default();
+    let converged = rows.last().is_some_and(|r| r["next"] == r["tried"]);
+    rows.len() == n || (rows.len() > 1 && rows.len() < n && converged)
+}
+
 /// The daemon's status as JSON (waits up to `timeout` for a daemon to answer).
 pub fn status(axis: &str, timeout: Duration) -> serde_json::Value {
     let t0 = Instant::now();

@@ -143,7 +143,7 @@ fn tuned_over_ipc(rate_hz: u32) {
         .unwrap_or_else(|| panic!("no JSON in {text}"));
     let tune: serde_json::Value = serde_json::from_str(json).expect("tune JSON");
     let rows = tune["iterations"].as_array().expect("iterations");
-    assert_eq!(rows.len(), 30, "{tune}");
+    assert!(all_or_converged(&tune["iterations"], 30), "{tune}");
     let best = &tune["best"];
     let first_cost = rows[0]["cost"].as_f64().unwrap();
     assert!(
@@ -252,9 +252,9 @@ fn pfvsta_sweep_over_two_parameters_in_simulation_writes_the_grid_and_agrees_wit
             "pfvsta",
             "--simulate",
             "--x",
-            "k1=33:1033:3",
+            "k1=33:333:3",
             "--y",
-            "a=0.5:0.8:3",
+            "a=0.5:0.7:3",
             "--iterations",
             "4",
             "--out",

@@ -87,7 +87,7 @@ fn tune_over_ipc_in_lockstep_reaches_the_least_cost_from_each_start_of_fig5_and_
             "from {start}: best {} (first J {}, simulation {}), the grid's least {least:e}",
             live["best"], rows[0]["cost"], sim["iterations"][0]["cost"]
         );
-        assert_eq!(rows.as_array().unwrap().len(), 40);
+        assert!(all_or_converged(rows, 40), "{rows}");
         // With the law reset before each experiment, the experiment over IPC is the simulated
         // one but for the noise (another stretch of the same seeded sequence) and the stage's
         // last nanometres of settling. Past the boundary-layer stability limit the loop
