@@ -20,7 +20,7 @@ fn main() -> Result<(), String> {
         .next()
         .map_or(Ok(10_000), |s| s.parse())
         .map_err(|e| format!("FRAMES: {e}"))?;
-    let mut cyclic = Bus::scan(&interface)?.into_op(PERIOD_NS)?;
+    let mut cyclic = Bus::scan(&interface)?.into_op(PERIOD_NS, None)?;
     let mut ecat = Histogram::default();
     let mut lost = 0;
     let mut t = servo_rt::now_ns();

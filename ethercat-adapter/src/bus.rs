@@ -1,8 +1,9 @@
 //! The EtherCAT MainDevice: the one module that knows `ethercrab` (pinned at 0.7.1, whose
 //! API changes between minors). Bring-up (scan, identity, PDO assignment by SDO in PreOp,
-//! SafeOp, Op) and the cyclic exchange, all on the calling thread: the frames go out and
-//! come back on our raw socket with a deadline, so a lost frame costs a bounded wait and
-//! nothing else (no TX/RX thread to hand over to, no executor).
+//! distributed clocks and SYNC0, SafeOp, Op) and the cyclic exchange, all on the calling
+//! thread: the frames go out and come back on our raw socket with a deadline, so a lost
+//! frame costs a bounded wait and nothing else (no TX/RX thread to hand over to, no
+//! executor).
 
 use std::future::Future;
 use std::pin::pin;
@@ -10,20 +11,36 @@ use std::task::{Context, Poll, Waker};
 use std::time::Duration;
 
 use ethercrab::error::Error;
-use ethercrab::subdevice_group::{Op, PreOp};
+use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op, PreOp, SafeOp};
 use ethercrab::{
-    Command, MainDevice, MainDeviceConfig, PduRx, PduStorage, PduTx, SubDevice, SubDeviceGroup,
-    SubDeviceRef, SubDeviceState, Timeouts,
+    Command, DcSync, MainDevice, MainDeviceConfig, PduRx, PduStorage, PduTx, RegisterAddress,
+    SubDevice, SubDeviceGroup, SubDeviceRef, SubDeviceState, Timeouts, TxRxResponse,
 };
 
 use crate::raw_socket::RawSocket;
 
+/// `$body` with `$g` the group in Op, whichever typestate it has.
+macro_rules! with_group {
+    ($group:expr, $g:ident => $body:expr) => {
+        match $group {
+            OpGroup::Free($g) => $body,
+            OpGroup::Dc($g) => $body,
+        }
+    };
+}
 const MAX_SUBDEVICES: usize = 16;
 const MAX_PDI: usize = 256;
 const MAX_FRAMES: usize = 8;
 static STORAGE: PduStorage<MAX_FRAMES, { PduStorage::element_size(1100) }> = PduStorage::new();
 
-type Group<S> = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, ethercrab::DefaultLock, S>;
+type Group<S, DC = NoDc> = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, ethercrab::DefaultLock, S, DC>;
+
+/// SYNC0 starts this long after its configuration: past the rest of the bring-up's frames
+/// (an ESC gives no pulse for a start time already past when it is activated).
+const SYNC0_START_DELAY: Duration = Duration::from_millis(100);
+
+/// Exchanges whose DC system time places the SYNC0 edges on our clock.
+const DC_PHASE_SAMPLES: u32 = 200;
 
 /// The socket and ethercrab's frame queues: what turns futures into frames on the wire.
 struct Io {
@@ -245,67 +262,203 @@ impl Bus {
     }
 
     /// PreOp → SafeOp → Op (frames exchanged on the way, as a drive wants valid outputs
-    /// before Op). A refusal is one line: which SubDevice, which state, its AL status code.
-    pub fn into_op(self, reply_timeout_ns: u64) -> Result<Cyclic, String> {
-        let Bus { mut io, md, group } = self;
+    /// before Op), with `sync0_ns`: DC SYNC0 at that cycle time on every SubDevice with a
+    /// distributed clock, configured in PreOp. A refusal is one line: which SubDevice,
+    /// which state, its AL status code.
+    pub fn into_op(self, reply_timeout_ns: u64, sync0_ns: Option<u64>) -> Result<Cyclic, String> {
+        let Bus {
+            mut io,
+            md,
+            mut group,
+        } = self;
         let names: Vec<(u16, String)> = group
             .iter(md)
             .map(|s| (s.configured_address(), s.name().to_string()))
             .collect();
-        let refused = |io: &mut Io, to: &str, e: Error| {
-            for (addr, name) in &names {
-                let st = io.block_on(async {
-                    let s = Command::fprd(*addr, 0x0130).receive::<u16>(md).await?;
-                    let c = Command::fprd(*addr, 0x0134).receive::<u16>(md).await?;
-                    Ok::<_, Error>((s, c))
-                });
-                if let Ok((s, code)) = st {
-                    if s & 0x10 != 0 {
-                        return format!(
-                            "SubDevice {addr:#06x} ({name}) refused {to}: AL status code {code:#06x} ({})",
-                            ethercrab::AlStatusCode::from(code)
-                        );
+        let refused = |io: &mut Io, to: &str, e: Error| refusal(io, md, &names, to, e);
+        let (group, sync0) = match sync0_ns {
+            None => {
+                let safe = io.block_on(group.into_safe_op(md));
+                (
+                    OpGroup::Free(walk_to_op(&mut io, md, safe, &refused)?),
+                    None,
+                )
+            }
+            Some(period_ns) => {
+                let reference = group
+                    .iter(md)
+                    .find(|s| s.dc_support().any())
+                    .map(|s| s.configured_address())
+                    .ok_or("bus: SYNC0 asked for, but no SubDevice has a distributed clock")?;
+                for mut sd in group.iter_mut(md) {
+                    if sd.dc_support().any() {
+                        sd.set_dc_sync(DcSync::Sync0);
                     }
                 }
+                let dc = DcConfiguration {
+                    start_delay: SYNC0_START_DELAY,
+                    sync0_period: Duration::from_nanos(period_ns),
+                    sync0_shift: Duration::ZERO,
+                };
+                // The PDI first: ethercrab's DC configuration leaves the FMMUs as they are.
+                let pdi = io
+                    .block_on(group.into_pre_op_pdi(md))
+                    .map_err(|e| ethercat_error("bus: configuring the process data", e))?;
+                let pdi = io
+                    .block_on(pdi.configure_dc_sync(md, dc))
+                    .map_err(|e| ethercat_error("bus: configuring DC SYNC0", e))?;
+                let readback = io
+                    .block_on(read_sync0(md, reference))
+                    .map_err(|e| ethercat_error("bus: reading back SYNC0", e))?;
+                let safe = io.block_on(pdi.into_safe_op(md));
+                let group = walk_to_op(&mut io, md, safe, &refused)?;
+                let offset_ns = dc_offset_ns(&mut io, md, &group, reply_timeout_ns)?;
+                (
+                    OpGroup::Dc(group),
+                    Some(Sync0 {
+                        readback,
+                        offset_ns,
+                    }),
+                )
             }
-            format!("bus: going to {to}: {e}")
         };
-        let safe = match io.block_on(group.into_safe_op(md)) {
-            Ok(g) => g,
-            Err(e) => return Err(refused(&mut io, "SAFE-OP", e)),
-        };
-        let requested = match io.block_on(safe.request_into_op(md)) {
-            Ok(g) => g,
-            Err(e) => return Err(refused(&mut io, "OP", e)),
-        };
-        let deadline = servo_rt::now_ns() + 3_000_000_000;
-        loop {
-            let r = io.block_on(requested.tx_rx(md));
-            match r {
-                Ok(r) if r.all_op() => break,
-                Ok(_) if servo_rt::now_ns() < deadline => {
-                    std::thread::sleep(Duration::from_millis(1))
-                }
-                Ok(_) => return Err(refused(&mut io, "OP", Error::StateTransition)),
-                Err(e) => return Err(refused(&mut io, "OP", e)),
-            }
-        }
-        let group = requested;
-        let expected_wkc = group
+        let expected_wkc = with_group!(&group, g => g
             .iter(md)
             .map(|s| {
                 let io = s.io_raw();
                 u16::from(!io.inputs().is_empty()) + 2 * u16::from(!io.outputs().is_empty())
             })
-            .sum();
+            .sum());
         Ok(Cyclic {
             io,
             md,
             group,
             expected_wkc,
             reply_timeout_ns,
+            sync0,
+            frame_after_sync0_ns: None,
         })
     }
+}
+
+/// The line for a refused state change: the SubDevice in error and its AL status code.
+fn refusal(
+    io: &mut Io,
+    md: &'static MainDevice<'static>,
+    names: &[(u16, String)],
+    to: &str,
+    e: Error,
+) -> String {
+    for (addr, name) in names {
+        let st = io.block_on(async {
+            let s = Command::fprd(*addr, 0x0130).receive::<u16>(md).await?;
+            let c = Command::fprd(*addr, 0x0134).receive::<u16>(md).await?;
+            Ok::<_, Error>((s, c))
+        });
+        if let Ok((s, code)) = st {
+            if s & 0x10 != 0 {
+                return format!(
+                    "SubDevice {addr:#06x} ({name}) refused {to}: AL status code {code:#06x} ({})",
+                    ethercrab::AlStatusCode::from(code)
+                );
+            }
+        }
+    }
+    format!("bus: going to {to}: {e}")
+}
+
+/// SafeOp (as `safe` went) → Op, exchanging process data until every SubDevice is there.
+fn walk_to_op<DC>(
+    io: &mut Io,
+    md: &'static MainDevice<'static>,
+    safe: Result<Group<SafeOp, DC>, Error>,
+    refused: &dyn Fn(&mut Io, &str, Error) -> String,
+) -> Result<Group<Op, DC>, String> {
+    let safe = safe.map_err(|e| refused(io, "SAFE-OP", e))?;
+    let group = io
+        .block_on(safe.request_into_op(md))
+        .map_err(|e| refused(io, "OP", e))?;
+    let deadline = servo_rt::now_ns() + 3_000_000_000;
+    loop {
+        match io.block_on(group.tx_rx(md)) {
+            Ok(r) if r.all_op() => return Ok(group),
+            Ok(_) if servo_rt::now_ns() < deadline => std::thread::sleep(Duration::from_millis(1)),
+            Ok(_) => return Err(refused(io, "OP", Error::StateTransition)),
+            Err(e) => return Err(refused(io, "OP", e)),
+        }
+    }
+}
+
+/// SYNC0 as the SubDevice at `address` holds it after the configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sync0Registers {
+    /// SYNC0 cycle time 0x09A0, ns.
+    pub cycle_ns: u32,
+    /// Sync activation 0x0981 (bit 0 cyclic operation, bit 1 SYNC0).
+    pub activation: u8,
+    /// Start time 0x0990, DC system time ns.
+    pub start_ns: u64,
+}
+
+async fn read_sync0(md: &MainDevice<'_>, address: u16) -> Result<Sync0Registers, Error> {
+    let reg = |r: RegisterAddress| Command::fprd(address, r.into());
+    Ok(Sync0Registers {
+        cycle_ns: reg(RegisterAddress::DcSync0CycleTime).receive(md).await?,
+        activation: reg(RegisterAddress::DcSyncActive).receive(md).await?,
+        start_ns: reg(RegisterAddress::DcSyncStartTime).receive(md).await?,
+    })
+}
+
+/// DC system time − our clock, ns, as small as [`DC_PHASE_SAMPLES`] exchanges allow: each
+/// frame read the reference clock between its sending and its return, so the clock minus
+/// our time at the return bounds the offset from below. The SYNC0 edges placed with it are
+/// never before the true ones (late by at most the shortest round trip): a frame sent at an
+/// edge reaches the drive after its pulse.
+fn dc_offset_ns(
+    io: &mut Io,
+    md: &'static MainDevice<'static>,
+    group: &Group<Op, HasDc>,
+    reply_timeout_ns: u64,
+) -> Result<i64, String> {
+    let mut best: Option<i64> = None;
+    for _ in 0..DC_PHASE_SAMPLES {
+        let sent = servo_rt::now_ns();
+        let r = io.run(group.tx_rx_dc(md), sent + reply_timeout_ns, 0);
+        let back = servo_rt::now_ns();
+        if let Some(Ok(r)) = r {
+            let bound = r.extra.dc_system_time as i64 - back as i64;
+            best = Some(best.map_or(bound, |b| b.max(bound)));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    best.ok_or_else(|| "bus: no DC system time came back (DC sync frames all lost)".to_string())
+}
+
+/// SYNC0 as configured, and where its edges are on our clock.
+#[derive(Debug, Clone, Copy)]
+pub struct Sync0 {
+    /// Read back from the reference SubDevice.
+    pub readback: Sync0Registers,
+    /// DC system time − our clock, ns.
+    pub offset_ns: i64,
+}
+
+impl Sync0 {
+    /// The first SYNC0 edge at or after `now_ns` on our clock (and not before SYNC0 starts).
+    pub fn next_edge_ns(&self, now_ns: u64) -> u64 {
+        let cycle = u64::from(self.readback.cycle_ns);
+        let start = (self.readback.start_ns as i64 - self.offset_ns) as u64;
+        if now_ns <= start {
+            return start;
+        }
+        start + (now_ns - start).div_ceil(cycle) * cycle
+    }
+}
+
+/// The group in Op, free-running or on DC SYNC0 (ethercrab's typestates).
+enum OpGroup {
+    Free(Group<Op>),
+    Dc(Group<Op, HasDc>),
 }
 
 /// What one cyclic exchange saw.
@@ -322,13 +475,30 @@ pub enum Exchange {
 }
 
 /// The bus in Op: one frame per cycle (LRW of the process data and a read of every
-/// SubDevice's AL status).
+/// SubDevice's AL status; with DC, first the FRMW of the reference clock's system time that
+/// keeps the other clocks on it).
 pub struct Cyclic {
     io: Io,
     md: &'static MainDevice<'static>,
-    group: Group<Op>,
+    group: OpGroup,
     expected_wkc: u16,
     reply_timeout_ns: u64,
+    sync0: Option<Sync0>,
+    frame_after_sync0_ns: Option<u64>,
+}
+
+fn outcome<T>(r: &TxRxResponse<MAX_SUBDEVICES, T>, expected_wkc: u16) -> Exchange {
+    if r.working_counter != expected_wkc {
+        return Exchange::WrongWkc(r.working_counter);
+    }
+    match r
+        .subdevice_states
+        .iter()
+        .find(|s| **s != SubDeviceState::Op)
+    {
+        Some(s) => Exchange::NotOp(u8::from(*s)),
+        None => Exchange::Ok,
+    }
 }
 
 impl Cyclic {
@@ -341,34 +511,51 @@ impl Cyclic {
         read: impl FnOnce(&[u8]),
     ) -> Exchange {
         let md = self.md;
-        let Ok(sd) = self.group.subdevice(md, usize::from(position)) else {
-            return Exchange::Lost;
-        };
-        write(sd.io_raw_mut().outputs());
         let deadline = servo_rt::now_ns() + self.reply_timeout_ns;
-        let r = match self.io.run(self.group.tx_rx(md), deadline, 0) {
-            None | Some(Err(_)) => return Exchange::Lost,
-            Some(Ok(r)) => r,
+        let (io, expected) = (&mut self.io, self.expected_wkc);
+        let written = with_group!(&self.group, g => g
+            .subdevice(md, usize::from(position))
+            .map(|sd| write(sd.io_raw_mut().outputs())));
+        if written.is_err() {
+            return Exchange::Lost;
+        }
+        let (result, phase) = match &self.group {
+            OpGroup::Dc(g) => match io.run(g.tx_rx_dc(md), deadline, 0) {
+                Some(Ok(r)) => (outcome(&r, expected), Some(r.extra.cycle_start_offset)),
+                _ => (Exchange::Lost, None),
+            },
+            OpGroup::Free(g) => match io.run(g.tx_rx(md), deadline, 0) {
+                Some(Ok(r)) => (outcome(&r, expected), None),
+                _ => (Exchange::Lost, None),
+            },
         };
-        if r.working_counter != self.expected_wkc {
-            return Exchange::WrongWkc(r.working_counter);
+        if result == Exchange::Ok {
+            with_group!(&self.group, g => if let Ok(sd) = g.subdevice(md, usize::from(position)) {
+                read(sd.io_raw().inputs());
+            });
         }
-        if let Some(s) = r
-            .subdevice_states
-            .iter()
-            .find(|s| **s != SubDeviceState::Op)
-        {
-            return Exchange::NotOp(u8::from(*s));
-        }
-        read(sd.io_raw().inputs());
-        Exchange::Ok
+        self.frame_after_sync0_ns = phase.map(|d| d.as_nanos() as u64);
+        result
+    }
+
+    /// SYNC0, if the bus runs on it.
+    pub fn sync0(&self) -> Option<Sync0> {
+        self.sync0
+    }
+
+    /// Where the last good frame passed the reference clock in its SYNC0 cycle, ns after
+    /// the edge (with SYNC0).
+    pub fn frame_after_sync0_ns(&self) -> Option<u64> {
+        self.frame_after_sync0_ns
     }
 
     /// The process data lengths of the SubDevice at `position` (outputs, inputs), bytes.
     pub fn lengths(&self, position: u16) -> Option<(usize, usize)> {
-        let sd = self.group.subdevice(self.md, usize::from(position)).ok()?;
-        let io = sd.io_raw();
-        Some((io.outputs().len(), io.inputs().len()))
+        with_group!(&self.group, g => {
+            let sd = g.subdevice(self.md, usize::from(position)).ok()?;
+            let io = sd.io_raw();
+            Some((io.outputs().len(), io.inputs().len()))
+        })
     }
 
     /// Asks every SubDevice back into Op (after it left it: acknowledging its error), one

@@ -95,18 +95,32 @@ impl Default for PdoSection {
 
 /// Bus timing.
 #[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct BusSection {
     /// A cyclic frame not back within this share of the period is lost.
     pub reply_timeout_fraction: f64,
+    /// What the drive synchronises on.
+    pub distributed_clocks: DcMode,
 }
 
 impl Default for BusSection {
     fn default() -> Self {
         Self {
             reply_timeout_fraction: 0.5,
+            distributed_clocks: DcMode::Off,
         }
     }
+}
+
+/// `bus.distributed_clocks` as written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DcMode {
+    /// No DC: the drive runs on the frames (free run).
+    Off,
+    /// DC SYNC0 at the loop period where the drive has a distributed clock: it latches its
+    /// inputs and applies its outputs on the pulse, and our cycle starts on its edges.
+    Sync0,
 }
 
 /// Command timeout, as the plant emulator's.
@@ -196,6 +210,16 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
         return Err(bad(
             "bus.reply_timeout_fraction",
             format!("must be in (0, 1): the reply must come within the period, got {f}"),
+        ));
+    }
+    let period_ns = 1e9 / file.rate_hz;
+    if file.bus.distributed_clocks == DcMode::Sync0 && period_ns.fract() != 0.0 {
+        return Err(bad(
+            "bus.distributed_clocks",
+            format!(
+                "SYNC0 needs a period of whole ns (it would drift from the loop's), rate_hz {} gives {period_ns:.3} ns",
+                file.rate_hz
+            ),
         ));
     }
     if file.watchdog.command_timeout_cycles == 0 {

@@ -77,6 +77,8 @@ pub struct EthercatDrive<E: FnMut(DriveEvent)> {
     pub round_trip: Histogram,
     /// Time between the starts of two bus cycles.
     pub cycle_time: Histogram,
+    /// With DC SYNC0: where each frame passed the drive's clock, after its SYNC0 edge.
+    pub frame_after_sync0: Histogram,
     last_cycle_ns: u64,
     on_event: E,
 }
@@ -117,6 +119,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             counters: BusCounters::default(),
             round_trip: Histogram::default(),
             cycle_time: Histogram::default(),
+            frame_after_sync0: Histogram::default(),
             last_cycle_ns: 0,
             on_event,
         }
@@ -180,6 +183,9 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
         match result {
             Exchange::Ok => {
                 self.round_trip.record(servo_rt::now_ns() - start);
+                if let Some(ns) = self.bus.frame_after_sync0_ns() {
+                    self.frame_after_sync0.record(ns);
+                }
                 self.last_cw = out.controlword;
                 self.inputs = inputs;
                 if self.bad_run > 0 {
@@ -247,5 +253,11 @@ impl<E: FnMut(DriveEvent)> Hardware for EthercatDrive<E> {
 
     fn status(&self) -> SampleStatus {
         self.status
+    }
+
+    fn first_sync_ns(&mut self, now_ns: u64) -> u64 {
+        // With SYNC0 the cycle starts on its edges: the frame then finds the inputs the
+        // drive latched at the pulse, and its outputs are there for the next one.
+        self.bus.sync0().map_or(now_ns, |s| s.next_edge_ns(now_ns))
     }
 }

@@ -151,7 +151,33 @@ fn run(path: &std::path::Path) -> Result<(), String> {
     );
     let period_ns = cfg.period_ns();
     let reply_ns = (period_ns as f64 * f.bus.reply_timeout_fraction) as u64;
-    let cyclic = bus.into_op(reply_ns)?;
+    let sync0_ns = match f.bus.distributed_clocks {
+        config::DcMode::Sync0 if sd.dc => Some(period_ns),
+        config::DcMode::Sync0 => {
+            warn!(
+                "{}: bus.distributed_clocks = \"sync0\" but {} has no distributed clock: free run (the drive cycles on our frames)",
+                path.display(),
+                sd.name
+            );
+            None
+        }
+        config::DcMode::Off => None,
+    };
+    let cyclic = bus.into_op(reply_ns, sync0_ns)?;
+    if let Some(s) = cyclic.sync0() {
+        let r = s.readback;
+        info!(
+            "DC: SYNC0 cycle time {} ns, activation {:#04x}, start {} ns (read back from 0x09A0, 0x0981, 0x0990); our cycle starts on its edges (DC time − ours {} ns)",
+            r.cycle_ns, r.activation, r.start_ns, s.offset_ns
+        );
+        if u64::from(r.cycle_ns) != period_ns || r.activation & 0x03 != 0x03 {
+            return Err(format!(
+                "{}: SYNC0 reads back cycle time {} ns, activation {:#04x}: not the {period_ns} ns configured",
+                sd.name, r.cycle_ns, r.activation
+            ));
+        }
+    }
+    let cyclic_on_dc = cyclic.sync0().is_some();
     let layout = Layout::new(&cfg.rx, &cfg.tx);
     if cyclic.lengths(at) != Some(layout.lengths()) {
         return Err(format!(
@@ -162,8 +188,13 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         ));
     }
     info!(
-        "bus in Op: {} Hz, one frame per cycle, reply timeout {} µs, {:.3} N per per mille of torque",
+        "bus in Op: {} Hz, one frame per cycle, {}, reply timeout {} µs, {:.3} N per per mille of torque",
         f.rate_hz,
+        if cyclic_on_dc {
+            "on DC SYNC0"
+        } else {
+            "free run"
+        },
         reply_ns / 1000,
         scaling.n_per_permille
     );
@@ -241,5 +272,8 @@ fn run(path: &std::path::Path) -> Result<(), String> {
     );
     info!("frame round trip: {}", hw.round_trip.summary());
     info!("bus cycle time: {}", hw.cycle_time.summary());
+    if cyclic_on_dc {
+        info!("frame after SYNC0: {}", hw.frame_after_sync0.summary());
+    }
     Ok(())
 }

@@ -40,6 +40,12 @@ pub trait Hardware {
     fn status(&self) -> SampleStatus {
         SampleStatus::default()
     }
+    /// The first sync instant at or after `now_ns` when the plant's own timer paces the
+    /// cycles: now, or the next edge of a clock the hardware runs on (a DC SYNC0), which
+    /// the instants then follow, a whole number of periods apart.
+    fn first_sync_ns(&mut self, now_ns: u64) -> u64 {
+        now_ns
+    }
 }
 
 /// What a [`Hardware`] reports with a sample: [`encoder_flags`] bits and, with
@@ -553,7 +559,8 @@ fn run_own_clock<H: Hardware, F: SampleFilter>(
 ) -> Result<(), services::IpcError> {
     let period = timing.period_ns;
     let mut k: u64 = 0;
-    let mut t = now_ns();
+    let mut t = hw.first_sync_ns(now_ns());
+    sleep_until(t);
     let mut y = hw.latch_m(t);
     publish(filter, out, sample(k, t, y, cmds, hw), &mut cmds.counters);
     while !stop.load(Ordering::Relaxed) {
@@ -564,8 +571,9 @@ fn run_own_clock<H: Hardware, F: SampleFilter>(
         // process was awake to see them.
         let mut due = ((woke - t) / period).max(1);
         if due * period > MAX_CATCH_UP_NS {
+            // Skipped, on the same grid (a hardware clock's edges stay where they are).
             cmds.counters.paused += 1;
-            t = woke - period;
+            t += (due - 1) * period;
             due = 1;
         }
         for _ in 0..due {

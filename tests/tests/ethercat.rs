@@ -118,7 +118,8 @@ impl Drop for Drive {
 
 const MAX_BAD_CYCLES: u32 = 250;
 
-fn adapter_config(axis: &str, ifname: &str, pdo: &str) -> String {
+/// The adapter's config; `extra`: sections added after `[drive]` (`[pdo]`, `[bus]`).
+fn adapter_config(axis: &str, ifname: &str, extra: &str) -> String {
     format!(
         r#"axis = "{axis}"
 interface = "{ifname}"
@@ -128,7 +129,7 @@ counts_per_m = 1e9
 force_per_nm = 100.0
 max_force_n = 2000.0
 safe = "quick-stop"
-{pdo}
+{extra}
 [watchdog]
 command_timeout_cycles = 100
 [realtime]
@@ -145,7 +146,7 @@ struct EcatStack {
 }
 
 impl EcatStack {
-    fn start(axis: &str, ns: &Netns, pdo: &str) -> Self {
+    fn start(axis: &str, ns: &Netns, extra: &str) -> Self {
         let dir = scratch(axis);
         let dcfg = write(
             &dir,
@@ -155,7 +156,7 @@ impl EcatStack {
         let acfg = write(
             &dir,
             "ethercat.toml",
-            &adapter_config(axis, &ns.main_if, pdo),
+            &adapter_config(axis, &ns.main_if, extra),
         );
         let daemon = Proc::start(
             "servo-daemon",
@@ -351,6 +352,18 @@ fn ethercat_adapter_config_errors_name_the_file_the_key_and_the_reason() {
         err.contains(&format!("{}: pdo.rx: must map target-torque", p.display())),
         "{err}"
     );
+    let bad = adapter_config(&axis, "lo", DC_SYNC0).replace("rate_hz = 5000.0", "rate_hz = 3000.0");
+    let p = write(&dir, "bad-dc.toml", &bad);
+    let out = run("ethercat-adapter", &["--config", p.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains(&format!(
+            "{}: bus.distributed_clocks: SYNC0 needs a period of whole ns",
+            p.display()
+        )),
+        "{err}"
+    );
 }
 
 /// The daemon's status once the wafer-exchange move to `target_m` is done.
@@ -540,4 +553,97 @@ fn ethercat_wrong_working_counter_faults_after_the_configured_count() {
         count_before(&log, "wrong working counters") > u64::from(MAX_BAD_CYCLES),
         "{log}"
     );
+}
+
+const DC_SYNC0: &str = "[bus]\ndistributed_clocks = \"sync0\"";
+
+/// The last "cycles in Op N, with a new frame M" of the drive's log: (N, M).
+fn drive_cycles(drive_log: &str) -> (u64, u64) {
+    (
+        count_after(drive_log, "cycles in Op"),
+        count_after(drive_log, "with a new frame"),
+    )
+}
+
+#[test]
+fn ethercat_dc_sync0_at_the_loop_period_is_read_back_and_the_loop_runs_on_it() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-dc");
+    let ns = Netns::new();
+    let dir = scratch(&axis);
+    let _drive = Drive::start(&ns, &dir, &[]);
+    let stack = EcatStack::start(&axis, &ns, DC_SYNC0);
+    let log = stack.adapter.log_text();
+    // Read back by the adapter from the drive's registers, and as the drive took it.
+    assert!(
+        log.contains("DC: SYNC0 cycle time 200000 ns, activation 0x03"),
+        "{log}"
+    );
+    assert!(log.contains("one frame per cycle, on DC SYNC0"), "{log}");
+    let drive_log = || std::fs::read_to_string(dir.join("drive.log")).unwrap();
+    assert!(
+        drive_log().contains("SYNC0 cycle time 200000 ns, activation 0x03"),
+        "{}",
+        drive_log()
+    );
+    // The drive reports each second: from one after the bring-up (whose frames come a
+    // millisecond apart) to one after the moves.
+    std::thread::sleep(Duration::from_millis(1100));
+    let (cycles0, fresh0) = drive_cycles(&drive_log());
+    command_ok(&axis, &["enable"]);
+    let (j, max_e) = wafer_exchange_cost(&axis);
+    let back = move_and_settle(&axis, 0.0);
+    assert_eq!(back["state"], "enabled", "{back}");
+    assert!(back["error_m"].as_f64().unwrap().abs() < 1e-6, "{back}");
+    std::thread::sleep(Duration::from_millis(1100));
+    let (cycles, fresh) = drive_cycles(&drive_log());
+    let (cycles, fresh) = (cycles - cycles0, fresh - fresh0);
+    let log = stack.stop(&axis);
+    eprintln!(
+        "ethercat DC move: J {j:.3e} m², max |e| {max_e:.3e} m; SYNC0 periods in Op {cycles}, with a frame {fresh} ({:.4}); command delay p50 {} p99 {} µs, missed {}",
+        fresh as f64 / cycles as f64,
+        back["command_delay"]["p50_us"],
+        back["command_delay"]["p99_us"],
+        back["missed_samples"]
+    );
+    for l in log.lines().filter(|l| {
+        l.contains("round trip") || l.contains("after SYNC0") || l.contains("cycle time")
+    }) {
+        eprintln!("{l}");
+    }
+    // The drive ran on its pulses, and our frames came one between each two of them
+    // (a host stall costs a few: counted, not failed on).
+    assert!(cycles > 10_000, "{cycles} SYNC0 cycles in Op");
+    assert!(
+        fresh as f64 > 0.98 * cycles as f64,
+        "{fresh} of {cycles} SYNC0 periods had a frame"
+    );
+    assert!(log.contains("frame after SYNC0: n "), "{log}");
+    assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
+}
+
+#[test]
+fn ethercat_dc_asked_of_a_drive_without_dc_says_so_and_runs_free() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-nodc");
+    let ns = Netns::new();
+    let _drive = Drive::start(&ns, &scratch(&axis), &["--no-dc"]);
+    let stack = EcatStack::start(&axis, &ns, DC_SYNC0);
+    let log = stack.adapter.log_text();
+    let line = log
+        .lines()
+        .find(|l| l.contains("has no distributed clock"))
+        .unwrap_or_else(|| panic!("no line on the missing DC in:\n{log}"));
+    assert!(
+        line.contains("ethercat.toml: bus.distributed_clocks = \"sync0\" but EmuDrive CST has no distributed clock: free run"),
+        "{line}"
+    );
+    assert!(log.contains("one frame per cycle, free run"), "{log}");
+    command_ok(&axis, &["enable"]);
+    wait_log(
+        &stack.adapter,
+        "→ Operation Enabled",
+        Duration::from_secs(5),
+    );
+    stack.stop(&axis);
 }

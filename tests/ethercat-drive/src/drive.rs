@@ -1,7 +1,8 @@
 //! The drive: a CiA 402 state machine in cyclic synchronous torque around the seed-000
-//! wafer stage, stepped once per bus cycle (one LRW frame is one period of the stage).
+//! wafer stage or the seed-002 linear motor, stepped once per drive cycle (a SYNC0 pulse, or
+//! without DC a process-data frame: one period of the stage).
 
-use control::stage::{DelayedInputPlant, Disturbance, Stage, StageConfig, Step};
+use control::stage::{Disturbance, Plant, Stage, StageConfig, Step};
 
 use crate::coe::{Dictionary, RATED_TORQUE_MNM};
 
@@ -64,14 +65,55 @@ impl State {
 
 /// Encoder resolution of the emulated drive, counts per metre (1 nm).
 pub const COUNTS_PER_M: f64 = 1e9;
-/// Force per N·m of motor torque (a linear motor's force constant as the drive reports it).
-pub const FORCE_PER_NM: f64 = 100.0;
+
+/// The stage behind the power stage, whichever model.
+trait Axis {
+    fn apply(&mut self, force: f64);
+    fn hold(&mut self);
+    fn measured_m(&mut self) -> f64;
+}
+
+impl<P: Plant> Axis for Stage<P> {
+    fn apply(&mut self, force: f64) {
+        Stage::apply(self, force);
+    }
+    fn hold(&mut self) {
+        Stage::hold(self);
+    }
+    fn measured_m(&mut self) -> f64 {
+        self.measure().measured_m
+    }
+}
+
+/// The stage the drive moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Model {
+    /// The seed-000 wafer stage at its model's rate, with the emulator's wafer config
+    /// (deploy/config/wafer.plant.toml): f_d = −20 N, 1 nm noise.
+    Seed000,
+    /// The seed-002 linear motor at this rate, Hz, with the emulator's linear config
+    /// (deploy/config/linear.plant.toml): a 0.1 step from 0.2 s, 0.1 µm noise.
+    Seed002(f64),
+}
+
+impl Model {
+    /// Motor force (the plant's input unit) per N·m of torque: what a config's
+    /// `drive.force_per_nm` says for this drive. Per model, so that the torque's per mille
+    /// resolves the model's commands (up to 2000 N on seed 000, about 0.1-10 on seed 002).
+    pub fn force_per_nm(self) -> f64 {
+        match self {
+            Model::Seed000 => 100.0,
+            Model::Seed002(_) => 2.0,
+        }
+    }
+}
 
 /// The drive and its stage.
 pub struct Drive {
     /// The CiA 402 state.
     pub state: State,
-    stage: Stage<DelayedInputPlant<8>>,
+    stage: Box<dyn Axis>,
+    force_per_nm: f64,
     period_s: f64,
     last_cw: u16,
     last_m: f64,
@@ -80,30 +122,33 @@ pub struct Drive {
 }
 
 impl Drive {
-    /// The seed-000 wafer stage with the wafer-exchange disturbance and noise of the
-    /// emulator's config (deploy/config/wafer.plant.toml), braked until Operation Enabled.
-    pub fn new() -> Self {
-        let model = control::models::seed000();
-        let period_s = model.period_s();
-        let plant = model
-            .delayed_plant()
-            .expect("the shipped seed-000 model is valid");
-        let config = StageConfig {
-            disturbance: Disturbance {
-                force_n: Step {
-                    at_s: 0.0,
-                    value: -20.0,
-                },
-                output_m: Step::default(),
-            },
-            noise_std_m: 1e-9,
-            noise_seed: 5000,
-            extra_delay: 0,
-            t0_s: 0.0,
+    /// The stage of `model`, braked until Operation Enabled.
+    pub fn new(model: Model) -> Self {
+        let (stage, period_s): (Box<dyn Axis>, f64) = match model {
+            Model::Seed000 => {
+                let m = control::models::seed000();
+                let plant = m
+                    .delayed_plant()
+                    .expect("the shipped seed-000 model is valid");
+                let config = stage_config(-20.0, 0.0, 1e-9, 5000);
+                (
+                    Box::new(Stage::new(plant, m.period_s(), config)),
+                    m.period_s(),
+                )
+            }
+            Model::Seed002(rate_hz) => {
+                let period_s = 1.0 / rate_hz;
+                let plant = control::models::seed002()
+                    .delayed_plant(period_s)
+                    .expect("the shipped seed-002 model is valid");
+                let config = stage_config(0.1, 0.2, 1e-7, 2);
+                (Box::new(Stage::new(plant, period_s, config)), period_s)
+            }
         };
         Self {
             state: State::SwitchOnDisabled,
-            stage: Stage::new(plant, period_s, config),
+            stage,
+            force_per_nm: model.force_per_nm(),
             period_s,
             last_cw: 0,
             last_m: 0.0,
@@ -146,7 +191,7 @@ impl Drive {
         let mut applied = 0.0;
         if self.state == State::OperationEnabled && mode == MODE_CST {
             applied = permille;
-            self.stage.apply(torque_nm * FORCE_PER_NM);
+            self.stage.apply(torque_nm * self.force_per_nm);
         } else {
             // Not enabled (or quick stop, fault): the brake holds the stage.
             self.stage.hold();
@@ -155,13 +200,27 @@ impl Drive {
                 self.state = State::SwitchOnDisabled;
             }
         }
-        let y = self.stage.measure().measured_m;
+        let y = self.stage.measured_m();
         let v = (y - self.last_m) / self.period_s;
         self.last_m = y;
         od.set(0x6041, u32::from(self.state.statusword()));
         od.set(0x6064, (y * COUNTS_PER_M).round() as i32 as u32);
         od.set(0x606c, (v * COUNTS_PER_M).round() as i32 as u32);
         od.set(0x6077, applied as i16 as u16 as u32);
+    }
+}
+
+/// A force disturbance stepping to `force` at `at_s`, and the noise.
+fn stage_config(force: f64, at_s: f64, noise_std_m: f64, noise_seed: u64) -> StageConfig {
+    StageConfig {
+        disturbance: Disturbance {
+            force_n: Step { at_s, value: force },
+            output_m: Step::default(),
+        },
+        noise_std_m,
+        noise_seed,
+        extra_delay: 0,
+        t0_s: 0.0,
     }
 }
 

@@ -3,6 +3,7 @@
 //! machine, SII EEPROM access, the mailbox sync managers and the FMMUs.
 
 use crate::coe::{self, Dictionary};
+use crate::dc::DcClock;
 use crate::drive::Drive;
 use crate::sii;
 use std::time::{Duration, Instant};
@@ -49,6 +50,17 @@ pub struct Esc {
     mbox_in_full: bool,
     /// The EEPROM read held busy by `faults.sii_stall`, done at this instant.
     sii_busy_until: Option<Instant>,
+    /// The distributed clock, if the ESC has one.
+    pub dc: Option<DcClock>,
+    /// Process data cycles (SYNC0 pulses with DC, else cyclic frames) in Op, and of them
+    /// those with a process-data frame since the one before: with SYNC0, a frame each
+    /// period between two pulses is the MainDevice in phase with the drive.
+    pub op_cycles: u64,
+    /// See `op_cycles`.
+    pub op_cycles_fresh: u64,
+    frame_since_cycle: bool,
+    /// Local time of the frame being processed, ns.
+    rx_local_ns: u64,
 }
 
 const AL_CONTROL: u16 = 0x0120;
@@ -59,10 +71,21 @@ const SII_DATA: u16 = 0x0508;
 /// SII control/status: an EEPROM operation in progress.
 const SII_BUSY: u16 = 0x8000;
 const STATION: u16 = 0x0010;
+/// ESC features: DC available (bit 2), 64-bit (bit 3), enhanced DC sync (bit 8, 0x0981 usable).
+const FEATURES: u16 = 0x0008;
+const FEATURES_DC: u16 = 0x010c;
+const DC_PORT0_TIME: u16 = 0x0900;
+const DC_SYSTEM_TIME: u16 = 0x0910;
+const DC_RECEIVE_TIME: u16 = 0x0918;
+const DC_OFFSET: u16 = 0x0920;
+const DC_TIME_DIFFERENCE: u16 = 0x092c;
+const DC_SYNC_ACTIVATION: u16 = 0x0981;
+const DC_START_TIME: u16 = 0x0990;
+const DC_SYNC0_CYCLE: u16 = 0x09a0;
 
 impl Esc {
-    /// A SubDevice in Init.
-    pub fn new(drive: Drive) -> Self {
+    /// A SubDevice in Init, with a distributed clock if `dc`.
+    pub fn new(drive: Drive, dc: bool) -> Self {
         let mut esc = Self {
             mem: vec![0; 0x2000],
             eeprom: sii::image(),
@@ -71,7 +94,15 @@ impl Esc {
             faults: EscFaults::default(),
             mbox_in_full: false,
             sii_busy_until: None,
+            dc: dc.then(DcClock::new),
+            op_cycles: 0,
+            op_cycles_fresh: 0,
+            frame_since_cycle: false,
+            rx_local_ns: 0,
         };
+        if dc {
+            esc.put16(FEATURES, FEATURES_DC);
+        }
         // Type, revision, build; 8 FMMUs, 8 SMs, 8 KiB RAM; port 0 EBUS.
         esc.mem[0..8].copy_from_slice(&[0x11, 0x01, 0x00, 0x00, 8, 8, 8, 0x0f]);
         // DL status: link and communication on port 0.
@@ -88,6 +119,21 @@ impl Esc {
         self.mem[a as usize..a as usize + 2].copy_from_slice(&v.to_le_bytes());
     }
 
+    fn get64(&self, a: u16) -> u64 {
+        let a = a as usize;
+        u64::from_le_bytes(self.mem[a..a + 8].try_into().expect("8 bytes"))
+    }
+
+    fn put64(&mut self, a: u16, v: u64) {
+        self.mem[a as usize..a as usize + 8].copy_from_slice(&v.to_le_bytes());
+    }
+
+    /// The system time now: local time + offset 0x0920 (0 without a clock).
+    fn system_time(&self) -> u64 {
+        let local = self.dc.as_ref().map_or(0, DcClock::local_ns);
+        local.wrapping_add(self.get64(DC_OFFSET))
+    }
+
     /// Whether the AL state is Op.
     pub fn in_op(&self) -> bool {
         self.state() == al::OP
@@ -100,6 +146,8 @@ impl Esc {
     /// Processes every datagram of an EtherCAT frame's payload (after the 2-byte frame
     /// header) in place. Returns whether a process-data datagram passed (one bus cycle).
     pub fn frame(&mut self, pdus: &mut [u8]) -> bool {
+        // The frame's arrival on port 0, for a latch of the receive times.
+        self.rx_local_ns = self.dc.as_ref().map_or(0, DcClock::local_ns);
         let mut at = 0;
         let mut cyclic = false;
         while at + 12 <= pdus.len() {
@@ -120,8 +168,10 @@ impl Esc {
             // passes; this drive is the only SubDevice, position 0.
             let bump =
                 |head: &mut [u8]| head[2..4].copy_from_slice(&adp.wrapping_add(1).to_le_bytes());
+            // ARMW (13) and FRMW (14): the addressed SubDevice reads (the DC reference
+            // clock's system time), every other one writes.
             w += match cmd {
-                1..=3 | 13 => {
+                1..=3 => {
                     bump(head);
                     if adp == 0 {
                         self.physical(cmd - 1, ado, data)
@@ -129,13 +179,18 @@ impl Esc {
                         0
                     }
                 }
-                4..=6 | 14 => {
+                13 => {
+                    bump(head);
+                    self.physical(u8::from(adp != 0), ado, data)
+                }
+                4..=6 => {
                     if adp == self.get16(STATION) {
                         self.physical(cmd - 4, ado, data)
                     } else {
                         0
                     }
                 }
+                14 => self.physical(u8::from(adp != self.get16(STATION)), ado, data),
                 7..=9 => {
                     bump(head);
                     self.physical(cmd - 7, ado, data)
@@ -152,18 +207,45 @@ impl Esc {
                 break;
             }
         }
-        if cyclic && self.state() == al::OP {
+        if cyclic {
+            self.frame_since_cycle = true;
+            // Free run: the frame is the drive's cycle. With SYNC0, the pulse is.
+            if !self.dc.as_ref().is_some_and(DcClock::sync0_running) {
+                self.process_data_cycle();
+            }
+        }
+        cyclic
+    }
+
+    /// Takes the SYNC0 pulses that are due, each a process data cycle; `false` when none is.
+    pub fn sync0(&mut self) -> bool {
+        let Some(dc) = &mut self.dc else {
+            return false;
+        };
+        if !dc.take_pulse() {
+            return false;
+        }
+        self.process_data_cycle();
+        true
+    }
+
+    /// One cycle of the drive: the outputs received drive it (in Op), the inputs of the next
+    /// frame are latched (from SafeOp).
+    fn process_data_cycle(&mut self) {
+        if self.state() == al::OP {
+            self.op_cycles += 1;
+            self.op_cycles_fresh += u64::from(self.frame_since_cycle);
             self.od.unpack_outputs(&self.mem[sii::PD_OUT as usize..]);
             self.drive.cycle(&mut self.od);
         }
-        if cyclic && self.state() >= al::SAFE_OP {
+        self.frame_since_cycle = false;
+        if self.state() >= al::SAFE_OP {
             let mut inputs = [0u8; 64];
             let n = self.od.len(1).min(64);
             self.od.pack_inputs(&mut inputs[..n]);
             let a = sii::PD_IN as usize;
             self.mem[a..a + n].copy_from_slice(&inputs[..n]);
         }
-        cyclic
     }
 
     /// A physical read (kind 0), write (1) or read-write (2, and the read-multiple-write
@@ -215,6 +297,9 @@ impl Esc {
             self.sii_busy_until = None;
             self.sii_done();
         }
+        if self.dc.is_some() && Self::touches(ado, len, DC_SYSTEM_TIME) {
+            self.put64(DC_SYSTEM_TIME, self.system_time());
+        }
     }
 
     fn after_write(&mut self, ado: u16, len: usize) {
@@ -226,6 +311,50 @@ impl Esc {
         }
         if Self::touches(ado, len, sii::MBOX_OUT + sii::MBOX_LEN - 1) {
             self.mailbox();
+        }
+        if self.dc.is_some() {
+            self.dc_write(ado, len);
+        }
+    }
+
+    /// Writes to the DC registers that do something beyond holding the value.
+    fn dc_write(&mut self, ado: u16, len: usize) {
+        if Self::touches(ado, len, DC_PORT0_TIME) {
+            // The latch: port 0's receive time (32 bits) and the processing unit's (64).
+            let t = self.rx_local_ns;
+            self.mem[DC_PORT0_TIME as usize..DC_PORT0_TIME as usize + 4]
+                .copy_from_slice(&(t as u32).to_le_bytes());
+            self.put64(DC_RECEIVE_TIME, t);
+        }
+        if Self::touches(ado, len, DC_SYSTEM_TIME) {
+            // A MainDevice's system time for this clock's control loop: only the difference
+            // is kept (this clock is the reference and is not steered).
+            let diff = self.get64(DC_SYSTEM_TIME).wrapping_sub(self.system_time()) as u32;
+            self.mem[DC_TIME_DIFFERENCE as usize..DC_TIME_DIFFERENCE as usize + 4]
+                .copy_from_slice(&diff.to_le_bytes());
+        }
+        if Self::touches(ado, len, DC_SYNC_ACTIVATION) {
+            let activation = self.mem[DC_SYNC_ACTIVATION as usize];
+            let start = self.get64(DC_START_TIME);
+            let cycle = u64::from(u32::from_le_bytes(
+                self.mem[DC_SYNC0_CYCLE as usize..DC_SYNC0_CYCLE as usize + 4]
+                    .try_into()
+                    .expect("4 bytes"),
+            ));
+            let offset = self.get64(DC_OFFSET);
+            let Some(dc) = &mut self.dc else { return };
+            // Cyclic operation and SYNC0 (bits 0 and 1) start the pulses.
+            if activation & 0x03 != 0x03 {
+                dc.stop_sync0();
+                eprintln!("ethercat-drive: SYNC0 off (activation {activation:#04x})");
+                return;
+            }
+            match dc.start_sync0(start, cycle, offset) {
+                Ok(()) => eprintln!(
+                    "ethercat-drive: SYNC0 cycle time {cycle} ns, activation {activation:#04x}, from system time {start}"
+                ),
+                Err(e) => eprintln!("ethercat-drive: {e}"),
+            }
         }
     }
 

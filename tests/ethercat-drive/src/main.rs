@@ -1,10 +1,14 @@
 //! TEST FIXTURE, not a product: an emulated EtherCAT CiA 402 servo drive (cyclic synchronous
-//! torque) around the seed-000 wafer stage, a stand-in for hardware in the `ethercat` tests.
+//! torque) around the seed-000 wafer stage (`--model seed002 [--rate-hz HZ]`: the seed-002
+//! linear motor, at 10 kHz by default), a stand-in for hardware in the `ethercat` tests.
 //! It answers real EtherCAT frames (EtherType 0x88A4) on a raw AF_PACKET socket, one
-//! SubDevice at position 0, with no distributed clock.
+//! SubDevice at position 0, with a distributed clock (`--no-dc`: without): once the
+//! MainDevice starts SYNC0, the drive latches its inputs and applies its outputs on each
+//! pulse instead of on each frame, as a DC-synchronous drive does.
 //!
 //! ```text
-//! ethercat-drive --interface IF [--control FILE] [--refuse STATE=CODE] [--sii-stall-ms MS]
+//! ethercat-drive --interface IF [--control FILE] [--refuse STATE=CODE] [--sii-stall-ms MS] [--no-dc]
+//!                [--model seed000|seed002] [--rate-hz HZ]
 //! ```
 //!
 //! Faults are injected through the control file, read whenever it changes (looked at every
@@ -18,6 +22,7 @@
 //! type than PDUs (1) are echoed unprocessed (the raw ping-pong of the round-trip bench).
 
 mod coe;
+mod dc;
 mod drive;
 mod esc;
 mod sii;
@@ -32,6 +37,8 @@ struct Cli {
     control: Option<PathBuf>,
     refuse: Option<(u8, u16)>,
     sii_stall: Option<Duration>,
+    dc: bool,
+    model: drive::Model,
 }
 
 fn parse_state(s: &str) -> Option<u8> {
@@ -54,7 +61,10 @@ fn parse() -> Result<Cli, String> {
         control: None,
         refuse: None,
         sii_stall: None,
+        dc: true,
+        model: drive::Model::Seed000,
     };
+    let mut rate_hz = None;
     while let Some(a) = args.next() {
         let mut value = || args.next().ok_or(format!("{a} needs a value"));
         match a.as_str() {
@@ -75,11 +85,28 @@ fn parse() -> Result<Cli, String> {
                     .map_err(|_| format!("--sii-stall-ms: not ms: {v:?}"))?;
                 cli.sii_stall = Some(Duration::from_millis(ms));
             }
+            "--no-dc" => cli.dc = false,
+            "--model" => {
+                cli.model = match value()?.as_str() {
+                    "seed000" => drive::Model::Seed000,
+                    "seed002" => drive::Model::Seed002(10_000.0),
+                    m => return Err(format!("--model: {m:?} is not seed000 or seed002")),
+                }
+            }
+            "--rate-hz" => {
+                let v = value()?;
+                rate_hz = Some(v.parse().map_err(|_| format!("--rate-hz: not Hz: {v:?}"))?);
+            }
             other => return Err(format!("unknown argument {other:?}")),
         }
     }
     if cli.interface.is_empty() {
         return Err("--interface IF is required".into());
+    }
+    match (cli.model, rate_hz) {
+        (drive::Model::Seed002(_), Some(r)) if r >= 100.0 => cli.model = drive::Model::Seed002(r),
+        (_, None) => {}
+        _ => return Err("--rate-hz: for --model seed002 only, at least 100 Hz".into()),
     }
     Ok(cli)
 }
@@ -122,7 +149,7 @@ const SM_WATCHDOG: Duration = Duration::from_millis(100);
 fn run(cli: Cli) -> Result<(), String> {
     let sock = RawSocket::open(&cli.interface)
         .map_err(|e| format!("{}: cannot open a raw socket: {e}", cli.interface))?;
-    let mut esc = esc::Esc::new(drive::Drive::new());
+    let mut esc = esc::Esc::new(drive::Drive::new(cli.model), cli.dc);
     esc.faults.refuse = cli.refuse;
     esc.faults.sii_stall = cli.sii_stall;
     let mut control = Control::default();
@@ -130,17 +157,30 @@ fn run(cli: Cli) -> Result<(), String> {
     let mut last_pd = Instant::now();
     let mut was_op = false;
     let mut buf = [0u8; 1600];
+    let mut reported = Instant::now();
     eprintln!(
-        "ethercat-drive: {} ({:.0} Hz stage) on {}",
+        "ethercat-drive: {} ({:?} stage at {:.0} Hz, {} N per N·m) on {}, {}",
         sii::NAME,
+        cli.model,
         1.0 / esc.drive.period_s(),
-        cli.interface
+        cli.model.force_per_nm(),
+        cli.interface,
+        if cli.dc {
+            "distributed clock"
+        } else {
+            "no distributed clock"
+        }
     );
     loop {
-        if let Some(path) = &cli.control {
-            if looked.elapsed() > Duration::from_millis(10) {
-                looked = Instant::now();
+        while esc.sync0() {}
+        if looked.elapsed() > Duration::from_millis(10) {
+            looked = Instant::now();
+            if let Some(path) = &cli.control {
                 control.look(path, &mut esc);
+            }
+            if reported.elapsed() > Duration::from_secs(1) {
+                reported = Instant::now();
+                report(&esc);
             }
         }
         // The watchdog runs from the entry into Op or the last process data.
@@ -151,12 +191,18 @@ fn run(cli: Cli) -> Result<(), String> {
         if last_pd.elapsed() > SM_WATCHDOG {
             esc.watchdog_expired();
         }
+        let wait_us = esc
+            .dc
+            .as_ref()
+            .map_or(10_000, |dc| dc.until_next_us(10_000));
         let Some(n) = sock
-            .recv_within_us(&mut buf, 10_000)
+            .recv_within_us(&mut buf, wait_us)
             .map_err(|e| e.to_string())?
         else {
             continue;
         };
+        // A pulse due before this frame came is taken first (the frame was sent after it).
+        while esc.sync0() {}
         // EtherCAT frames from a MainDevice only (our own answers have the U/L bit set).
         if n < 16 || buf[12..14] != [0x88, 0xa4] || buf[6] & 0x02 != 0 || control.silent {
             continue;
@@ -176,6 +222,17 @@ fn run(cli: Cli) -> Result<(), String> {
         buf[6] |= 0x02;
         sock.send(&buf[..n]).map_err(|e| e.to_string())?;
     }
+}
+
+/// The drive's cycles so far, for the tests to read in its log.
+fn report(esc: &esc::Esc) {
+    let sync0 = esc.dc.as_ref().map_or(String::new(), |dc| {
+        format!("SYNC0 pulses {} ({} late), ", dc.pulses, dc.late)
+    });
+    eprintln!(
+        "ethercat-drive: {sync0}cycles in Op {}, with a new frame {}",
+        esc.op_cycles, esc.op_cycles_fresh
+    );
 }
 
 fn main() -> ExitCode {
