@@ -147,17 +147,18 @@ struct EcatStack {
 
 impl EcatStack {
     fn start(axis: &str, ns: &Netns, extra: &str) -> Self {
-        let dir = scratch(axis);
-        let dcfg = write(
-            &dir,
-            "servo.toml",
+        Self::start_with(
+            axis,
             &ismc_daemon_config(axis, RT, MAX_BAD_CYCLES),
-        );
-        let acfg = write(
-            &dir,
-            "ethercat.toml",
             &adapter_config(axis, &ns.main_if, extra),
-        );
+        )
+    }
+
+    /// The same from the daemon's and the adapter's config texts.
+    fn start_with(axis: &str, daemon_cfg: &str, adapter_cfg: &str) -> Self {
+        let dir = scratch(axis);
+        let dcfg = write(&dir, "servo.toml", daemon_cfg);
+        let acfg = write(&dir, "ethercat.toml", adapter_cfg);
         let daemon = Proc::start(
             "servo-daemon",
             &["--config", dcfg.to_str().unwrap()],
@@ -646,4 +647,64 @@ fn ethercat_dc_asked_of_a_drive_without_dc_says_so_and_runs_free() {
         Duration::from_secs(5),
     );
     stack.stop(&axis);
+}
+
+/// `measure --to TARGET_M` on an Enabled axis at rest: its JSON.
+fn measure_move(axis: &str, target_m: f64) -> serde_json::Value {
+    let out = command_ok(axis, &["measure", "--to", &target_m.to_string(), "--json"]);
+    serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"))
+}
+
+/// The rate the seed-002 loop runs at over veth here: PFVSTA's 10 kHz leaves 100 µs for a
+/// frame's round trip, whose p99.9 on this VM is about that (bench/ethercat-rtt).
+const LINEAR_RATE: &str = "rate_hz = 5000.0";
+
+#[test]
+fn ethercat_seed002_drive_runs_the_pfvsta_move_beside_the_emulator() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-linear");
+    let ns = Netns::new();
+    let dir = scratch(&axis);
+    let _drive = Drive::start(&ns, &dir, &["--model", "seed002", "--rate-hz", "5000"]);
+    let daemon =
+        pfvsta_daemon_config(&axis, RT, MAX_BAD_CYCLES).replace("rate_hz = 10000.0", LINEAR_RATE);
+    // The fixture's seed-002 drive: 2 per N·m, so a per mille of torque is 0.004.
+    let adapter = adapter_config(&axis, &ns.main_if, DC_SYNC0)
+        .replace("force_per_nm = 100.0", "force_per_nm = 2.0")
+        .replace("max_force_n = 2000.0", "max_force_n = 100.0");
+    let stack = EcatStack::start_with(&axis, &daemon, &adapter);
+    command_ok(&axis, &["enable"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let ecat = measure_move(&axis, 0.05);
+    let st = status(&axis, Duration::from_secs(5));
+    assert_eq!(st["state"], "enabled", "{st}");
+    assert!(
+        (st["position_m"].as_f64().unwrap() - 0.05).abs() < 1e-4,
+        "the move did not complete: {st}"
+    );
+    let log = stack.stop(&axis);
+    assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
+    // The same move on the emulated seed-002 stage at the same rate, following the plant.
+    let emu = servo_tests::axis("ecat-linear-emu");
+    let plant = braked(linear_plant_config(&emu, 200)).replace("rate_hz = 10000.0", LINEAR_RATE);
+    let daemon =
+        pfvsta_daemon_config(&emu, RT, MAX_BAD_CYCLES).replace("rate_hz = 10000.0", LINEAR_RATE);
+    let stack = Stack::start(&emu, &daemon, &plant, &[]);
+    command_ok(&emu, &["enable"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let emulated = measure_move(&emu, 0.05);
+    stack.stop(&emu);
+    let j = |m: &serde_json::Value| m["cost_m2"].as_f64().unwrap();
+    let max_e = |m: &serde_json::Value| m["max_abs_error_m"].as_f64().unwrap();
+    eprintln!(
+        "seed-002 PFVSTA 5 kHz move 0.05 m: EtherCAT J {:.3e} m², max |e| {:.3e} m, missed {}; emulator J {:.3e} m², max |e| {:.3e} m, missed {}; J ratio {:.2}",
+        j(&ecat),
+        max_e(&ecat),
+        ecat["missed"],
+        j(&emulated),
+        max_e(&emulated),
+        emulated["missed"],
+        j(&ecat) / j(&emulated)
+    );
+    assert!(j(&ecat).is_finite() && j(&emulated).is_finite());
 }
