@@ -26,7 +26,8 @@ pub enum DriveEvent {
         /// Its error code 0x603F at the time.
         error_code: u16,
     },
-    /// The bus went bad (the first bad cycle of a run).
+    /// The bus went bad (the first bad cycle of a run, and each change of what is wrong in
+    /// it: a lost frame and then wrong working counters are two).
     BusFault(Exchange),
     /// Good frames again after this many bad ones.
     BusBack(u64),
@@ -70,6 +71,8 @@ pub struct EthercatDrive<E: FnMut(DriveEvent)> {
     state: DriveState,
     position_m: f64,
     bad_run: u64,
+    /// What the last bad cycle of the run saw.
+    last_bad: Option<Exchange>,
     status: SampleStatus,
     /// Bus counters.
     pub counters: BusCounters,
@@ -115,6 +118,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             state: DriveState::NotReady,
             position_m: 0.0,
             bad_run: 0,
+            last_bad: None,
             status: SampleStatus::default(),
             counters: BusCounters::default(),
             round_trip: Histogram::default(),
@@ -191,6 +195,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
                 if self.bad_run > 0 {
                     (self.on_event)(DriveEvent::BusBack(self.bad_run));
                     self.bad_run = 0;
+                    self.last_bad = None;
                 }
                 let state = DriveState::of(inputs.statusword);
                 if state != self.state {
@@ -216,9 +221,11 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
                     Exchange::WrongWkc(_) => self.counters.wrong_wkc += 1,
                     _ => self.counters.not_op += 1,
                 }
-                if self.bad_run == 0 {
+                let kind = std::mem::discriminant(&bad);
+                if self.last_bad.map(|b| std::mem::discriminant(&b)) != Some(kind) {
                     (self.on_event)(DriveEvent::BusFault(bad));
                 }
+                self.last_bad = Some(bad);
                 self.bad_run += 1;
                 if matches!(bad, Exchange::NotOp(_)) && self.bad_run % OP_REQUEST_EVERY == 1 {
                     self.counters.op_requests += 1;

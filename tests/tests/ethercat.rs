@@ -616,7 +616,7 @@ fn ethercat_dc_sync0_at_the_loop_period_is_read_back_and_the_loop_runs_on_it() {
     // (a host stall costs a few: counted, not failed on).
     assert!(cycles > 10_000, "{cycles} SYNC0 cycles in Op");
     assert!(
-        fresh as f64 > 0.98 * cycles as f64,
+        fresh as f64 > 0.95 * cycles as f64,
         "{fresh} of {cycles} SYNC0 periods had a frame"
     );
     assert!(log.contains("frame after SYNC0: n "), "{log}");

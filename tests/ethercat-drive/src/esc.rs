@@ -183,13 +183,8 @@ impl Esc {
                     bump(head);
                     self.physical(u8::from(adp != 0), ado, data)
                 }
-                4..=6 => {
-                    if adp == self.get16(STATION) {
-                        self.physical(cmd - 4, ado, data)
-                    } else {
-                        0
-                    }
-                }
+                4..=6 if adp == self.get16(STATION) => self.physical(cmd - 4, ado, data),
+                4..=6 => 0,
                 14 => self.physical(u8::from(adp != self.get16(STATION)), ado, data),
                 7..=9 => {
                     bump(head);
