@@ -101,6 +101,8 @@ pub struct BusSection {
     pub reply_timeout_fraction: f64,
     /// What the drive synchronises on.
     pub distributed_clocks: DcMode,
+    /// The bus's timing histograms go to the log this often while it runs, s.
+    pub report_every_s: f64,
 }
 
 impl Default for BusSection {
@@ -108,6 +110,7 @@ impl Default for BusSection {
         Self {
             reply_timeout_fraction: 0.5,
             distributed_clocks: DcMode::Off,
+            report_every_s: 10.0,
         }
     }
 }
@@ -210,6 +213,13 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
         return Err(bad(
             "bus.reply_timeout_fraction",
             format!("must be in (0, 1): the reply must come within the period, got {f}"),
+        ));
+    }
+    let r = file.bus.report_every_s;
+    if !(positive(r) && r <= 86_400.0) {
+        return Err(bad(
+            "bus.report_every_s",
+            format!("must be in (0, 86400] s, got {r}"),
         ));
     }
     let period_ns = 1e9 / file.rate_hz;

@@ -9,7 +9,7 @@ use crate::bus::{Cyclic, Exchange};
 use crate::cia402::{self, DriveState, SafeAction};
 use crate::pdo::{Inputs, Layout, Outputs};
 use crate::scaling::Scaling;
-use crate::stats::Histogram;
+use crate::stats::CycleTimes;
 
 /// Modes of operation: cyclic synchronous torque.
 pub const MODE_CST: i8 = 10;
@@ -31,6 +31,8 @@ pub enum DriveEvent {
     BusFault(Exchange),
     /// Good frames again after this many bad ones.
     BusBack(u64),
+    /// Each cycle's timing.
+    Cycle(CycleTimes),
 }
 
 /// Counters of the bus.
@@ -76,12 +78,6 @@ pub struct EthercatDrive<E: FnMut(DriveEvent)> {
     status: SampleStatus,
     /// Bus counters.
     pub counters: BusCounters,
-    /// Frame round trip.
-    pub round_trip: Histogram,
-    /// Time between the starts of two bus cycles.
-    pub cycle_time: Histogram,
-    /// With DC SYNC0: where each frame passed the drive's clock, after its SYNC0 edge.
-    pub frame_after_sync0: Histogram,
     last_cycle_ns: u64,
     on_event: E,
 }
@@ -121,9 +117,6 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             last_bad: None,
             status: SampleStatus::default(),
             counters: BusCounters::default(),
-            round_trip: Histogram::default(),
-            cycle_time: Histogram::default(),
-            frame_after_sync0: Histogram::default(),
             last_cycle_ns: 0,
             on_event,
         }
@@ -162,9 +155,15 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
     /// One bus cycle.
     fn cycle(&mut self) {
         let start = servo_rt::now_ns();
-        if self.last_cycle_ns != 0 {
-            self.cycle_time.record(start - self.last_cycle_ns);
-        }
+        let mut times = CycleTimes {
+            cycle_ns: if self.last_cycle_ns == 0 {
+                0
+            } else {
+                start - self.last_cycle_ns
+            },
+            round_trip_ns: None,
+            after_sync0_ns: None,
+        };
         self.last_cycle_ns = start;
         if self.want_enabled {
             if self.enabled_cycles == 0 {
@@ -186,10 +185,8 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
         self.counters.cycles += 1;
         match result {
             Exchange::Ok => {
-                self.round_trip.record(servo_rt::now_ns() - start);
-                if let Some(ns) = self.bus.frame_after_sync0_ns() {
-                    self.frame_after_sync0.record(ns);
-                }
+                times.round_trip_ns = Some(servo_rt::now_ns() - start);
+                times.after_sync0_ns = self.bus.frame_after_sync0_ns();
                 self.last_cw = out.controlword;
                 self.inputs = inputs;
                 if self.bad_run > 0 {
@@ -235,6 +232,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
                 self.status = SampleStatus::bus_fault();
             }
         }
+        (self.on_event)(DriveEvent::Cycle(times));
     }
 }
 

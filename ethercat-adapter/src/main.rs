@@ -12,6 +12,7 @@ use ethercat_adapter::bus::{Bus, SubDeviceInfo};
 use ethercat_adapter::drive::{DriveEvent, EthercatDrive};
 use ethercat_adapter::pdo::{Layout, Object};
 use ethercat_adapter::scaling::Scaling;
+use ethercat_adapter::stats::{BusTimes, CycleTimes};
 use ethercat_adapter::{config, drive};
 use plant_emulator::adapter;
 use tracing::{info, warn};
@@ -113,6 +114,8 @@ fn log_drive_event(ev: &DriveEvent) {
         DriveEvent::State { from, to, .. } => info!("drive: {} → {}", from.name(), to.name()),
         DriveEvent::BusFault(x) => warn!("bus: {x:?}: samples flagged BUS_FAULT until it is back"),
         DriveEvent::BusBack(n) => info!("bus: back after {n} bad cycles"),
+        // Routed to the histograms, not here.
+        DriveEvent::Cycle(_) => {}
     }
 }
 
@@ -203,15 +206,30 @@ fn run(path: &std::path::Path) -> Result<(), String> {
     let timeout_cycles = f.watchdog.command_timeout_cycles;
     let events = adapter::EventThread::spawn(stop, |ev| info!("{ev:?}"));
     let drive_events = Arc::new(ArrayQueue::<DriveEvent>::new(256));
+    // Each cycle's timing (a few seconds of a stalled logger's worth), for the histograms.
+    let cycle_times = Arc::new(ArrayQueue::<CycleTimes>::new(16_384));
+    let report_every = std::time::Duration::from_secs_f64(f.bus.report_every_s);
     let logger = {
-        let q = Arc::clone(&drive_events);
+        let (q, t) = (Arc::clone(&drive_events), Arc::clone(&cycle_times));
         std::thread::spawn(move || {
-            while !stop.load(Ordering::Relaxed) || !q.is_empty() {
+            let mut times = BusTimes::default();
+            let mut reported = std::time::Instant::now();
+            while !stop.load(Ordering::Relaxed) || !q.is_empty() || !t.is_empty() {
                 while let Some(ev) = q.pop() {
                     log_drive_event(&ev);
                 }
+                while let Some(c) = t.pop() {
+                    times.record(&c);
+                }
+                if reported.elapsed() >= report_every {
+                    reported = std::time::Instant::now();
+                    for l in times.lines() {
+                        info!("so far, {l}");
+                    }
+                }
                 std::thread::sleep(std::time::Duration::from_millis(10));
             }
+            times
         })
     };
     adapter::setup_realtime(f.realtime.cpu, f.realtime.priority);
@@ -227,7 +245,7 @@ fn run(path: &std::path::Path) -> Result<(), String> {
     };
     let give_up = std::time::Duration::from_nanos(period_ns * timeout_cycles);
     let mut link = adapter::CommandLink::open(&ports, give_up).map_err(|e| e.to_string())?;
-    let q = Arc::clone(&drive_events);
+    let (q, t) = (Arc::clone(&drive_events), Arc::clone(&cycle_times));
     let mut hw = EthercatDrive::new(
         cyclic,
         at,
@@ -235,7 +253,11 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         scaling,
         f.drive.safe.action(),
         move |ev| {
-            let _ = q.push(ev);
+            // Full queues drop (the log thread stalled): the cycle never waits for it.
+            let _ = match ev {
+                DriveEvent::Cycle(c) => t.push(c).map_err(drop),
+                ev => q.push(ev).map_err(drop),
+            };
         },
     );
     info!(
@@ -255,7 +277,9 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         events,
     )
     .map_err(|e| e.to_string());
-    let _ = logger.join();
+    let times = logger
+        .join()
+        .map_err(|_| "the log thread panicked".to_string())?;
     let c = c?;
     let b = hw.counters;
     info!(
@@ -270,10 +294,8 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         b.op_requests,
         servo_rt::alloc::counted()
     );
-    info!("frame round trip: {}", hw.round_trip.summary());
-    info!("bus cycle time: {}", hw.cycle_time.summary());
-    if cyclic_on_dc {
-        info!("frame after SYNC0: {}", hw.frame_after_sync0.summary());
+    for l in times.lines() {
+        info!("{l}");
     }
     Ok(())
 }

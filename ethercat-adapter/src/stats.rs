@@ -1,5 +1,6 @@
 //! A histogram of durations in 1 µs bins up to 20 ms (sized once, so recording allocates
-//! nothing), and its summary line.
+//! nothing), and its summary line; the bus's timing histograms, fed from each cycle's
+//! [`CycleTimes`].
 
 /// The histogram.
 pub struct Histogram {
@@ -21,6 +22,11 @@ impl Default for Histogram {
 }
 
 impl Histogram {
+    /// Durations recorded.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
     /// Adds one duration.
     pub fn record(&mut self, ns: u64) {
         let b = ((ns / 1000) as usize).min(BINS - 1);
@@ -55,6 +61,55 @@ impl Histogram {
             self.quantile_us(0.999),
             self.max_ns.div_ceil(1000)
         )
+    }
+}
+
+/// The timing of one bus cycle, handed off the cycle's thread for the histograms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CycleTimes {
+    /// Since the start of the cycle before, ns (0 for the first).
+    pub cycle_ns: u64,
+    /// The frame's round trip, ns, if it came back good.
+    pub round_trip_ns: Option<u64>,
+    /// With DC SYNC0: where the frame passed the drive's clock after its edge, ns.
+    pub after_sync0_ns: Option<u64>,
+}
+
+/// The bus's timing histograms since the start.
+#[derive(Default)]
+pub struct BusTimes {
+    /// Frame round trip.
+    pub round_trip: Histogram,
+    /// Time between the starts of two bus cycles.
+    pub cycle_time: Histogram,
+    /// With SYNC0: where each frame passed the drive's clock after its edge.
+    pub after_sync0: Histogram,
+}
+
+impl BusTimes {
+    /// Adds one cycle.
+    pub fn record(&mut self, t: &CycleTimes) {
+        if t.cycle_ns > 0 {
+            self.cycle_time.record(t.cycle_ns);
+        }
+        if let Some(ns) = t.round_trip_ns {
+            self.round_trip.record(ns);
+        }
+        if let Some(ns) = t.after_sync0_ns {
+            self.after_sync0.record(ns);
+        }
+    }
+
+    /// One line per histogram (the SYNC0 one only with DC).
+    pub fn lines(&self) -> Vec<String> {
+        let mut l = vec![
+            format!("frame round trip: {}", self.round_trip.summary()),
+            format!("bus cycle time: {}", self.cycle_time.summary()),
+        ];
+        if self.after_sync0.count() > 0 {
+            l.push(format!("frame after SYNC0: {}", self.after_sync0.summary()));
+        }
+        l
     }
 }
 

@@ -365,6 +365,18 @@ fn ethercat_adapter_config_errors_name_the_file_the_key_and_the_reason() {
         )),
         "{err}"
     );
+    let bad = adapter_config(&axis, "lo", "[bus]\nreport_every_s = 0.0");
+    let p = write(&dir, "bad-report.toml", &bad);
+    let out = run("ethercat-adapter", &["--config", p.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains(&format!(
+            "{}: bus.report_every_s: must be in (0, 86400] s",
+            p.display()
+        )),
+        "{err}"
+    );
 }
 
 /// The daemon's status once the wafer-exchange move to `target_m` is done.
@@ -573,7 +585,7 @@ fn ethercat_dc_sync0_at_the_loop_period_is_read_back_and_the_loop_runs_on_it() {
     let ns = Netns::new();
     let dir = scratch(&axis);
     let _drive = Drive::start(&ns, &dir, &[]);
-    let stack = EcatStack::start(&axis, &ns, DC_SYNC0);
+    let stack = EcatStack::start(&axis, &ns, &format!("{DC_SYNC0}\nreport_every_s = 1.0"));
     let log = stack.adapter.log_text();
     // Read back by the adapter from the drive's registers, and as the drive took it.
     assert!(
@@ -596,6 +608,12 @@ fn ethercat_dc_sync0_at_the_loop_period_is_read_back_and_the_loop_runs_on_it() {
     let back = move_and_settle(&axis, 0.0);
     assert_eq!(back["state"], "enabled", "{back}");
     assert!(back["error_m"].as_f64().unwrap().abs() < 1e-6, "{back}");
+    // The histograms are in the log while it runs, not only at the stop.
+    wait_log(
+        &stack.adapter,
+        "so far, frame after SYNC0: n ",
+        Duration::from_secs(2),
+    );
     std::thread::sleep(Duration::from_millis(1100));
     let (cycles, fresh) = drive_cycles(&drive_log());
     let (cycles, fresh) = (cycles - cycles0, fresh - fresh0);
