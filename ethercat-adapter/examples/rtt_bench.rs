@@ -1,5 +1,6 @@
 //! The EtherCAT frame round trip beside a raw AF_PACKET ping-pong of frames of the same
-//! size on the same interface, in one run: what ethercrab and the drive add to the wire.
+//! size on the same interface, in one run, the two alternating period by period: what
+//! ethercrab and the drive add to the wire.
 //!
 //! ```sh
 //! # a veth pair, the emulated drive (tests/ethercat-drive) in a namespace on its far end:
@@ -21,18 +22,6 @@ fn main() -> Result<(), String> {
         .map_or(Ok(10_000), |s| s.parse())
         .map_err(|e| format!("FRAMES: {e}"))?;
     let mut cyclic = Bus::scan(&interface)?.into_op(PERIOD_NS, None)?;
-    let mut ecat = Histogram::default();
-    let mut lost = 0;
-    let mut t = servo_rt::now_ns();
-    for _ in 0..n {
-        t += PERIOD_NS;
-        servo_rt::sleep_until(t);
-        let start = servo_rt::now_ns();
-        match cyclic.exchange(0, |_| {}, |_| {}) {
-            Exchange::Ok => ecat.record(servo_rt::now_ns() - start),
-            _ => lost += 1,
-        }
-    }
     // The cyclic frame as ethercrab sends it: an LRW of the process data and an FPRD of the
     // AL status, in one Ethernet frame.
     let (outs, ins) = cyclic.lengths(0).ok_or("no SubDevice 0")?;
@@ -44,25 +33,42 @@ fn main() -> Result<(), String> {
     frame[12..14].copy_from_slice(&[0x88, 0xa4]);
     // EtherCAT header type 0: not PDUs, echoed by the drive as it is.
     frame[14..16].copy_from_slice(&((len - 16) as u16).to_le_bytes());
-    let mut raw = Histogram::default();
+    let (mut ecat, mut raw) = (Histogram::default(), Histogram::default());
+    let (mut lost, mut raw_lost) = (0, 0);
     let mut buf = [0u8; 1600];
+    // One period an EtherCAT frame, the next a raw one, so that both see the same host:
+    // a load that comes and goes during the run falls on both alike.
+    let mut t = servo_rt::now_ns();
     for _ in 0..n {
         t = t.max(servo_rt::now_ns()) + PERIOD_NS;
         servo_rt::sleep_until(t);
         let start = servo_rt::now_ns();
+        match cyclic.exchange(0, |_| {}, |_| {}) {
+            Exchange::Ok => ecat.record(servo_rt::now_ns() - start),
+            _ => lost += 1,
+        }
+        // Each socket sees the other's replies too: ours are drained here, untimed (the
+        // bus skips the raw echo waiting in its socket at its next frame, one read more
+        // in its round trip).
+        while let Ok(Some(_)) = sock.recv_within_us(&mut buf, 0) {}
+        t += PERIOD_NS;
+        servo_rt::sleep_until(t);
+        let start = servo_rt::now_ns();
         sock.send(&frame).map_err(|e| e.to_string())?;
-        // The EtherCAT socket of the bus sees the echo too; only ours is read here.
+        let mut back = false;
         while let Ok(Some(m)) = sock.recv_within_us(&mut buf, PERIOD_NS / 1000) {
             if m >= 16 && buf[15] >> 4 == 0 && buf[6] & 0x02 != 0 {
                 raw.record(servo_rt::now_ns() - start);
+                back = true;
                 break;
             }
         }
+        raw_lost += u64::from(!back);
     }
     let q = |h: &Histogram| [0.5, 0.99, 0.999].map(|p| h.quantile_us(p) as f64);
     let (e, r) = (q(&ecat), q(&raw));
     println!(
-        "frames of {len} bytes, {n} each, one every {} µs, {lost} EtherCAT frames lost",
+        "frames of {len} bytes, {n} each, alternating, one every {} µs; lost: {lost} EtherCAT, {raw_lost} raw",
         PERIOD_NS / 1000
     );
     println!(

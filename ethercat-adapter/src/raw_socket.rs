@@ -122,7 +122,7 @@ impl RawSocket {
                 return Err(e);
             }
             // A frame we sent ourselves, looped back to our own socket.
-            if from.sll_pkttype == libc::PACKET_OUTGOING as u8 {
+            if from.sll_pkttype == libc::PACKET_OUTGOING {
                 continue;
             }
             return Ok(Some(n as usize));
