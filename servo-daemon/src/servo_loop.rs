@@ -919,7 +919,10 @@ impl Servo {
 /// Cycles of start-up, counted from the first encoder sample, before the allocation counter
 /// is armed. From the first sample on, not from the start: iceoryx2 sets up a port's
 /// connection to a new publisher (allocating) on the receiving thread, so a plant that starts
-/// after the daemon is connected by the loop itself.
+/// after the daemon is connected by the loop itself. The same holds for a plant that comes
+/// back (a restarted emulator or adapter: about 35 allocations): a plant silent for this
+/// many periods is gone, the counter is disarmed, and armed again as at start-up. The axis
+/// faulted on the silence long before (the watchdog), so nothing is driven meanwhile.
 pub const WARM_UP_CYCLES: u64 = 1000;
 
 /// What the wait of one cycle brought.
@@ -1094,8 +1097,21 @@ pub fn run(ports: &LoopPorts, clock: Clock, servo: &mut Servo, shared: &Shared) 
     let mut cycles: u64 = 0;
     // The cycle count at which the allocation counter is armed, once a sample has come.
     let mut arm_at: Option<u64> = None;
+    let period_ns = (servo.p.period_s * 1e9).round() as u64;
+    let mut last_sample_ns = servo_rt::now_ns();
     while !shared.stop.load(Ordering::Relaxed) {
         let wake = pacer.wait(ports, shared);
+        match wake.sample {
+            Some(_) => last_sample_ns = wake.woke_ns,
+            None if arm_at.is_some()
+                && wake.woke_ns.saturating_sub(last_sample_ns) > WARM_UP_CYCLES * period_ns =>
+            {
+                // The plant is gone: the next one's connection is a start-up again.
+                servo_rt::alloc::count_this_thread(false);
+                arm_at = None;
+            }
+            None => {}
+        }
         // The request of this cycle boundary, the stream setpoint.
         let request = shared.mailbox.pop();
         let stream = ports.setpoint.as_ref().and_then(newest);

@@ -726,3 +726,49 @@ fn ethercat_seed002_drive_runs_the_pfvsta_move_beside_the_emulator() {
     );
     assert!(j(&ecat).is_finite() && j(&emulated).is_finite());
 }
+
+/// A restarted adapter is a new publisher of samples: iceoryx2 connects the daemon's loop
+/// to it, allocating, on the loop's thread (a manual session of link-downs and adapter
+/// restarts showed "loop allocations 280", 35 a restart). That is start-up, not the loop's
+/// cycle: the counter is armed again after it, as at the daemon's start.
+#[test]
+fn ethercat_adapter_restart_is_a_start_up_for_the_loop_allocation_count() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-restart");
+    let (ns, _drive, mut stack) = enabled_stack(&axis);
+    let dir = scratch(&axis);
+    for round in 1..=2 {
+        ns.link(false);
+        wait_status(&axis, Duration::from_secs(5), "the fault", |s| {
+            s["state"] == "faulted"
+        });
+        assert_eq!(stack.adapter.terminate(Duration::from_secs(10)), Some(0));
+        ns.link(true);
+        // Silent for longer than the warm-up: the plant is gone.
+        std::thread::sleep(Duration::from_millis(500));
+        stack.adapter = Proc::start(
+            "ethercat-adapter",
+            &["--config", dir.join("ethercat.toml").to_str().unwrap()],
+            dir.join(format!("adapter{round}.log")),
+        );
+        wait_log(
+            &stack.adapter,
+            "ethercat-adapter: axis",
+            Duration::from_secs(20),
+        );
+        command_ok(&axis, &["reset"]);
+        command_ok(&axis, &["enable"]);
+        let st = wait_status(&axis, Duration::from_secs(5), "enabled again", |s| {
+            s["state"] == "enabled"
+        });
+        // Past the warm-up: the count is armed again and the loop's cycle allocates nothing.
+        std::thread::sleep(Duration::from_millis(500));
+        let st2 = status(&axis, Duration::from_secs(5));
+        assert_eq!(st2["state"], "enabled", "{st2}");
+        assert_eq!(
+            st2["loop_allocations"], 0,
+            "round {round}: the loop allocated through an adapter restart: {st} {st2}"
+        );
+    }
+    stack.stop(&axis);
+}
