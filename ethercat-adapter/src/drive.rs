@@ -9,7 +9,7 @@ use crate::bus::{Cyclic, Exchange};
 use crate::cia402::{self, DriveState, SafeAction};
 use crate::pdo::{Inputs, Layout, Outputs};
 use crate::scaling::Scaling;
-use crate::stats::Histogram;
+use crate::stats::CycleTimes;
 
 /// Modes of operation: cyclic synchronous torque.
 pub const MODE_CST: i8 = 10;
@@ -26,10 +26,13 @@ pub enum DriveEvent {
         /// Its error code 0x603F at the time.
         error_code: u16,
     },
-    /// The bus went bad (the first bad cycle of a run).
+    /// The bus went bad (the first bad cycle of a run, and each change of what is wrong in
+    /// it: a lost frame and then wrong working counters are two).
     BusFault(Exchange),
     /// Good frames again after this many bad ones.
     BusBack(u64),
+    /// Each cycle's timing.
+    Cycle(CycleTimes),
 }
 
 /// Counters of the bus.
@@ -70,13 +73,11 @@ pub struct EthercatDrive<E: FnMut(DriveEvent)> {
     state: DriveState,
     position_m: f64,
     bad_run: u64,
+    /// What the last bad cycle of the run saw.
+    last_bad: Option<Exchange>,
     status: SampleStatus,
     /// Bus counters.
     pub counters: BusCounters,
-    /// Frame round trip.
-    pub round_trip: Histogram,
-    /// Time between the starts of two bus cycles.
-    pub cycle_time: Histogram,
     last_cycle_ns: u64,
     on_event: E,
 }
@@ -113,10 +114,9 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             state: DriveState::NotReady,
             position_m: 0.0,
             bad_run: 0,
+            last_bad: None,
             status: SampleStatus::default(),
             counters: BusCounters::default(),
-            round_trip: Histogram::default(),
-            cycle_time: Histogram::default(),
             last_cycle_ns: 0,
             on_event,
         }
@@ -155,9 +155,15 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
     /// One bus cycle.
     fn cycle(&mut self) {
         let start = servo_rt::now_ns();
-        if self.last_cycle_ns != 0 {
-            self.cycle_time.record(start - self.last_cycle_ns);
-        }
+        let mut times = CycleTimes {
+            cycle_ns: if self.last_cycle_ns == 0 {
+                0
+            } else {
+                start - self.last_cycle_ns
+            },
+            round_trip_ns: None,
+            after_sync0_ns: None,
+        };
         self.last_cycle_ns = start;
         if self.want_enabled {
             if self.enabled_cycles == 0 {
@@ -179,12 +185,14 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
         self.counters.cycles += 1;
         match result {
             Exchange::Ok => {
-                self.round_trip.record(servo_rt::now_ns() - start);
+                times.round_trip_ns = Some(servo_rt::now_ns() - start);
+                times.after_sync0_ns = self.bus.frame_after_sync0_ns();
                 self.last_cw = out.controlword;
                 self.inputs = inputs;
                 if self.bad_run > 0 {
                     (self.on_event)(DriveEvent::BusBack(self.bad_run));
                     self.bad_run = 0;
+                    self.last_bad = None;
                 }
                 let state = DriveState::of(inputs.statusword);
                 if state != self.state {
@@ -210,9 +218,11 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
                     Exchange::WrongWkc(_) => self.counters.wrong_wkc += 1,
                     _ => self.counters.not_op += 1,
                 }
-                if self.bad_run == 0 {
+                let kind = std::mem::discriminant(&bad);
+                if self.last_bad.map(|b| std::mem::discriminant(&b)) != Some(kind) {
                     (self.on_event)(DriveEvent::BusFault(bad));
                 }
+                self.last_bad = Some(bad);
                 self.bad_run += 1;
                 if matches!(bad, Exchange::NotOp(_)) && self.bad_run % OP_REQUEST_EVERY == 1 {
                     self.counters.op_requests += 1;
@@ -222,6 +232,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
                 self.status = SampleStatus::bus_fault();
             }
         }
+        (self.on_event)(DriveEvent::Cycle(times));
     }
 }
 
@@ -247,5 +258,11 @@ impl<E: FnMut(DriveEvent)> Hardware for EthercatDrive<E> {
 
     fn status(&self) -> SampleStatus {
         self.status
+    }
+
+    fn first_sync_ns(&mut self, now_ns: u64) -> u64 {
+        // With SYNC0 the cycle starts on its edges: the frame then finds the inputs the
+        // drive latched at the pulse, and its outputs are there for the next one.
+        self.bus.sync0().map_or(now_ns, |s| s.next_edge_ns(now_ns))
     }
 }

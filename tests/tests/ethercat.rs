@@ -118,7 +118,8 @@ impl Drop for Drive {
 
 const MAX_BAD_CYCLES: u32 = 250;
 
-fn adapter_config(axis: &str, ifname: &str, pdo: &str) -> String {
+/// The adapter's config; `extra`: sections added after `[drive]` (`[pdo]`, `[bus]`).
+fn adapter_config(axis: &str, ifname: &str, extra: &str) -> String {
     format!(
         r#"axis = "{axis}"
 interface = "{ifname}"
@@ -128,7 +129,7 @@ counts_per_m = 1e9
 force_per_nm = 100.0
 max_force_n = 2000.0
 safe = "quick-stop"
-{pdo}
+{extra}
 [watchdog]
 command_timeout_cycles = 100
 [realtime]
@@ -145,18 +146,19 @@ struct EcatStack {
 }
 
 impl EcatStack {
-    fn start(axis: &str, ns: &Netns, pdo: &str) -> Self {
-        let dir = scratch(axis);
-        let dcfg = write(
-            &dir,
-            "servo.toml",
+    fn start(axis: &str, ns: &Netns, extra: &str) -> Self {
+        Self::start_with(
+            axis,
             &ismc_daemon_config(axis, RT, MAX_BAD_CYCLES),
-        );
-        let acfg = write(
-            &dir,
-            "ethercat.toml",
-            &adapter_config(axis, &ns.main_if, pdo),
-        );
+            &adapter_config(axis, &ns.main_if, extra),
+        )
+    }
+
+    /// The same from the daemon's and the adapter's config texts.
+    fn start_with(axis: &str, daemon_cfg: &str, adapter_cfg: &str) -> Self {
+        let dir = scratch(axis);
+        let dcfg = write(&dir, "servo.toml", daemon_cfg);
+        let acfg = write(&dir, "ethercat.toml", adapter_cfg);
         let daemon = Proc::start(
             "servo-daemon",
             &["--config", dcfg.to_str().unwrap()],
@@ -351,6 +353,30 @@ fn ethercat_adapter_config_errors_name_the_file_the_key_and_the_reason() {
         err.contains(&format!("{}: pdo.rx: must map target-torque", p.display())),
         "{err}"
     );
+    let bad = adapter_config(&axis, "lo", DC_SYNC0).replace("rate_hz = 5000.0", "rate_hz = 3000.0");
+    let p = write(&dir, "bad-dc.toml", &bad);
+    let out = run("ethercat-adapter", &["--config", p.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains(&format!(
+            "{}: bus.distributed_clocks: SYNC0 needs a period of whole ns",
+            p.display()
+        )),
+        "{err}"
+    );
+    let bad = adapter_config(&axis, "lo", "[bus]\nreport_every_s = 0.0");
+    let p = write(&dir, "bad-report.toml", &bad);
+    let out = run("ethercat-adapter", &["--config", p.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains(&format!(
+            "{}: bus.report_every_s: must be in (0, 86400] s",
+            p.display()
+        )),
+        "{err}"
+    );
 }
 
 /// The daemon's status once the wafer-exchange move to `target_m` is done.
@@ -540,4 +566,209 @@ fn ethercat_wrong_working_counter_faults_after_the_configured_count() {
         count_before(&log, "wrong working counters") > u64::from(MAX_BAD_CYCLES),
         "{log}"
     );
+}
+
+const DC_SYNC0: &str = "[bus]\ndistributed_clocks = \"sync0\"";
+
+/// The last "cycles in Op N, with a new frame M" of the drive's log: (N, M).
+fn drive_cycles(drive_log: &str) -> (u64, u64) {
+    (
+        count_after(drive_log, "cycles in Op"),
+        count_after(drive_log, "with a new frame"),
+    )
+}
+
+#[test]
+fn ethercat_dc_sync0_at_the_loop_period_is_read_back_and_the_loop_runs_on_it() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-dc");
+    let ns = Netns::new();
+    let dir = scratch(&axis);
+    let _drive = Drive::start(&ns, &dir, &[]);
+    let stack = EcatStack::start(&axis, &ns, &format!("{DC_SYNC0}\nreport_every_s = 1.0"));
+    let log = stack.adapter.log_text();
+    // Read back by the adapter from the drive's registers, and as the drive took it.
+    assert!(
+        log.contains("DC: SYNC0 cycle time 200000 ns, activation 0x03"),
+        "{log}"
+    );
+    assert!(log.contains("one frame per cycle, on DC SYNC0"), "{log}");
+    let drive_log = || std::fs::read_to_string(dir.join("drive.log")).unwrap();
+    assert!(
+        drive_log().contains("SYNC0 cycle time 200000 ns, activation 0x03"),
+        "{}",
+        drive_log()
+    );
+    // The drive reports each second: from one after the bring-up (whose frames come a
+    // millisecond apart) to one after the moves.
+    std::thread::sleep(Duration::from_millis(1100));
+    let (cycles0, fresh0) = drive_cycles(&drive_log());
+    command_ok(&axis, &["enable"]);
+    let (j, max_e) = wafer_exchange_cost(&axis);
+    let back = move_and_settle(&axis, 0.0);
+    assert_eq!(back["state"], "enabled", "{back}");
+    assert!(back["error_m"].as_f64().unwrap().abs() < 1e-6, "{back}");
+    // The histograms are in the log while it runs, not only at the stop.
+    wait_log(
+        &stack.adapter,
+        "so far, frame after SYNC0: n ",
+        Duration::from_secs(2),
+    );
+    std::thread::sleep(Duration::from_millis(1100));
+    let (cycles, fresh) = drive_cycles(&drive_log());
+    let (cycles, fresh) = (cycles - cycles0, fresh - fresh0);
+    let log = stack.stop(&axis);
+    eprintln!(
+        "ethercat DC move: J {j:.3e} m², max |e| {max_e:.3e} m; SYNC0 periods in Op {cycles}, with a frame {fresh} ({:.4}); command delay p50 {} p99 {} µs, missed {}",
+        fresh as f64 / cycles as f64,
+        back["command_delay"]["p50_us"],
+        back["command_delay"]["p99_us"],
+        back["missed_samples"]
+    );
+    for l in log.lines().filter(|l| {
+        l.contains("round trip") || l.contains("after SYNC0") || l.contains("cycle time")
+    }) {
+        eprintln!("{l}");
+    }
+    // The drive ran on its pulses, and our frames came one between each two of them
+    // (a host stall costs a few: counted, not failed on).
+    assert!(cycles > 10_000, "{cycles} SYNC0 cycles in Op");
+    assert!(
+        fresh as f64 > 0.95 * cycles as f64,
+        "{fresh} of {cycles} SYNC0 periods had a frame"
+    );
+    assert!(log.contains("frame after SYNC0: n "), "{log}");
+    assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
+}
+
+#[test]
+fn ethercat_dc_asked_of_a_drive_without_dc_says_so_and_runs_free() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-nodc");
+    let ns = Netns::new();
+    let _drive = Drive::start(&ns, &scratch(&axis), &["--no-dc"]);
+    let stack = EcatStack::start(&axis, &ns, DC_SYNC0);
+    let log = stack.adapter.log_text();
+    let line = log
+        .lines()
+        .find(|l| l.contains("has no distributed clock"))
+        .unwrap_or_else(|| panic!("no line on the missing DC in:\n{log}"));
+    assert!(
+        line.contains("ethercat.toml: bus.distributed_clocks = \"sync0\" but EmuDrive CST has no distributed clock: free run"),
+        "{line}"
+    );
+    assert!(log.contains("one frame per cycle, free run"), "{log}");
+    command_ok(&axis, &["enable"]);
+    wait_log(
+        &stack.adapter,
+        "→ Operation Enabled",
+        Duration::from_secs(5),
+    );
+    stack.stop(&axis);
+}
+
+/// `measure --to TARGET_M` on an Enabled axis at rest: its JSON.
+fn measure_move(axis: &str, target_m: f64) -> serde_json::Value {
+    let out = command_ok(axis, &["measure", "--to", &target_m.to_string(), "--json"]);
+    serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"))
+}
+
+/// The rate the seed-002 loop runs at over veth here: PFVSTA's 10 kHz leaves 100 µs for a
+/// frame's round trip, whose p99.9 on this VM is about that (bench/ethercat-rtt).
+const LINEAR_RATE: &str = "rate_hz = 5000.0";
+
+#[test]
+fn ethercat_seed002_drive_runs_the_pfvsta_move_beside_the_emulator() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-linear");
+    let ns = Netns::new();
+    let dir = scratch(&axis);
+    let _drive = Drive::start(&ns, &dir, &["--model", "seed002", "--rate-hz", "5000"]);
+    let daemon =
+        pfvsta_daemon_config(&axis, RT, MAX_BAD_CYCLES).replace("rate_hz = 10000.0", LINEAR_RATE);
+    // The fixture's seed-002 drive: 2 per N·m, so a per mille of torque is 0.004.
+    let adapter = adapter_config(&axis, &ns.main_if, DC_SYNC0)
+        .replace("force_per_nm = 100.0", "force_per_nm = 2.0")
+        .replace("max_force_n = 2000.0", "max_force_n = 100.0");
+    let stack = EcatStack::start_with(&axis, &daemon, &adapter);
+    command_ok(&axis, &["enable"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let ecat = measure_move(&axis, 0.05);
+    let st = status(&axis, Duration::from_secs(5));
+    assert_eq!(st["state"], "enabled", "{st}");
+    assert!(
+        (st["position_m"].as_f64().unwrap() - 0.05).abs() < 1e-4,
+        "the move did not complete: {st}"
+    );
+    let log = stack.stop(&axis);
+    assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
+    // The same move on the emulated seed-002 stage at the same rate, following the plant.
+    let emu = servo_tests::axis("ecat-linear-emu");
+    let plant = braked(linear_plant_config(&emu, 200)).replace("rate_hz = 10000.0", LINEAR_RATE);
+    let daemon =
+        pfvsta_daemon_config(&emu, RT, MAX_BAD_CYCLES).replace("rate_hz = 10000.0", LINEAR_RATE);
+    let stack = Stack::start(&emu, &daemon, &plant, &[]);
+    command_ok(&emu, &["enable"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let emulated = measure_move(&emu, 0.05);
+    stack.stop(&emu);
+    let j = |m: &serde_json::Value| m["cost_m2"].as_f64().unwrap();
+    let max_e = |m: &serde_json::Value| m["max_abs_error_m"].as_f64().unwrap();
+    eprintln!(
+        "seed-002 PFVSTA 5 kHz move 0.05 m: EtherCAT J {:.3e} m², max |e| {:.3e} m, missed {}; emulator J {:.3e} m², max |e| {:.3e} m, missed {}; J ratio {:.2}",
+        j(&ecat),
+        max_e(&ecat),
+        ecat["missed"],
+        j(&emulated),
+        max_e(&emulated),
+        emulated["missed"],
+        j(&ecat) / j(&emulated)
+    );
+    assert!(j(&ecat).is_finite() && j(&emulated).is_finite());
+}
+
+/// A restarted adapter is a new publisher of samples: iceoryx2 connects the daemon's loop
+/// to it, allocating, on the loop's thread (a manual session of link-downs and adapter
+/// restarts showed "loop allocations 280", 35 a restart). That is start-up, not the loop's
+/// cycle: the counter is armed again after it, as at the daemon's start.
+#[test]
+fn ethercat_adapter_restart_is_a_start_up_for_the_loop_allocation_count() {
+    let _rt = realtime_turn();
+    let axis = axis("ecat-restart");
+    let (ns, _drive, mut stack) = enabled_stack(&axis);
+    let dir = scratch(&axis);
+    for round in 1..=2 {
+        ns.link(false);
+        wait_status(&axis, Duration::from_secs(5), "the fault", |s| {
+            s["state"] == "faulted"
+        });
+        assert_eq!(stack.adapter.terminate(Duration::from_secs(10)), Some(0));
+        ns.link(true);
+        // Silent for longer than the warm-up: the plant is gone.
+        std::thread::sleep(Duration::from_millis(500));
+        stack.adapter = Proc::start(
+            "ethercat-adapter",
+            &["--config", dir.join("ethercat.toml").to_str().unwrap()],
+            dir.join(format!("adapter{round}.log")),
+        );
+        wait_log(
+            &stack.adapter,
+            "ethercat-adapter: axis",
+            Duration::from_secs(20),
+        );
+        command_ok(&axis, &["reset"]);
+        command_ok(&axis, &["enable"]);
+        let st = wait_status(&axis, Duration::from_secs(5), "enabled again", |s| {
+            s["state"] == "enabled"
+        });
+        // Past the warm-up: the count is armed again and the loop's cycle allocates nothing.
+        std::thread::sleep(Duration::from_millis(500));
+        let st2 = status(&axis, Duration::from_secs(5));
+        assert_eq!(st2["state"], "enabled", "{st2}");
+        assert_eq!(
+            st2["loop_allocations"], 0,
+            "round {round}: the loop allocated through an adapter restart: {st} {st2}"
+        );
+    }
+    stack.stop(&axis);
 }
