@@ -170,11 +170,17 @@ fn tuned_over_ipc(rate_hz: u32) {
         "{}",
         rec.log_text()
     );
-    let o = run("tuner-client", &["offline", file.to_str().unwrap(), "--json"]);
+    let o = run(
+        "tuner-client",
+        &["offline", file.to_str().unwrap(), "--json"],
+    );
     let offline_stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{offline_stderr}");
     let offline: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
-    assert_eq!(offline["iterations"], tune["iterations"], "{offline_stderr}");
+    assert_eq!(
+        offline["iterations"], tune["iterations"],
+        "{offline_stderr}"
+    );
     let repeats = text.matches("repeating the experiment").count();
     eprintln!("{repeats} experiments run again live; offline's table is the live one");
 
@@ -268,13 +274,25 @@ fn pfvsta_sweep_over_two_parameters_in_simulation_writes_the_grid_and_agrees_wit
     assert_eq!(lines.len(), 10, "{csv}");
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
-    assert_eq!(summary["path"].as_array().map(Vec::len), Some(4), "{summary}");
+    assert_eq!(
+        summary["path"].as_array().map(Vec::len),
+        Some(4),
+        "{summary}"
+    );
     assert!(std::fs::metadata(out.join("sweep.png")).unwrap().len() > 1000);
     // The grid's corner at the printed gains is the very experiment `tune` starts with.
     let at_printed: f64 = lines[1].split(',').nth(2).unwrap().parse().unwrap();
     let (ok, text) = tuner(
         "pfvsta-sweep",
-        &["tune", "--law", "pfvsta", "--simulate", "--iterations", "1", "--json"],
+        &[
+            "tune",
+            "--law",
+            "pfvsta",
+            "--simulate",
+            "--iterations",
+            "1",
+            "--json",
+        ],
     );
     assert!(ok, "{text}");
     let tune: serde_json::Value =
