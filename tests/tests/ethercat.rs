@@ -301,6 +301,9 @@ tx = ["statusword", "position-actual", "error-code"]"#;
 
 #[test]
 fn ethercat_drive_refusing_safe_op_gives_one_clear_line() {
+    // Its own network namespace and veth pair too: setting them up and tearing them down
+    // holds the kernel's RTNL lock, which stalls the frames of a closed-loop test beside it.
+    let _rt = realtime_turn();
     let axis = axis("ecat-refuse");
     let ns = Netns::new();
     let dir = scratch(&axis);
@@ -323,6 +326,9 @@ fn ethercat_drive_refusing_safe_op_gives_one_clear_line() {
 
 #[test]
 fn ethercat_probe_rides_out_a_host_pause_in_an_eeprom_read() {
+    // Its own network namespace and veth pair too: setting them up and tearing them down
+    // holds the kernel's RTNL lock, which stalls the frames of a closed-loop test beside it.
+    let _rt = realtime_turn();
     // 40 ms: past ethercrab's default EEPROM timeout (10 ms), within this VM's pauses.
     let ns = Netns::new();
     let dir = scratch(&axis("ecat-probe"));
