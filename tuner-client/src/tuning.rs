@@ -212,8 +212,9 @@ impl Tuning {
     }
 }
 
-/// Runs up to `iterations` experiments from `start` (fewer if the update proposes the gains
-/// just tried); `on_row` sees each row as it is made.
+/// Runs `iterations` experiments from `start`; `on_row` sees each row as it is made. It
+/// proposes the gains just tried only once its step has shrunk to nothing (dozens of
+/// rejections in a row); a re-measurement there can still be accepted and move it on.
 pub fn tune(
     exp: &mut dyn Experiment,
     mut tuning: Tuning,
@@ -226,14 +227,8 @@ pub fn tune(
     for _ in 0..iterations {
         let row = tuning.observe(&exp.run(gains)?);
         on_row(&row);
-        let converged = row.next == gains;
         gains = row.next;
         rows.push(row);
-        // Nothing is left to learn; and so a trial followed by one of the same gains is a
-        // live tuner's repeat of a disturbed run, which is how offline tells them.
-        if converged {
-            break;
-        }
     }
     Ok(rows)
 }
