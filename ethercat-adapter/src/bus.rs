@@ -474,7 +474,7 @@ pub enum Exchange {
     NotOp(u8),
 }
 
-/// The bus in Op: one frame per cycle (LRW of the process data and a read of every
+/// The bus in Op: frames of the process data (LRW of the process data and a read of every
 /// SubDevice's AL status; with DC, first the FRMW of the reference clock's system time that
 /// keeps the other clocks on it).
 pub struct Cyclic {
@@ -536,6 +536,11 @@ impl Cyclic {
         }
         self.frame_after_sync0_ns = phase.map(|d| d.as_nanos() as u64);
         result
+    }
+
+    /// A frame not back within this is lost, ns.
+    pub fn reply_timeout_ns(&self) -> u64 {
+        self.reply_timeout_ns
     }
 
     /// SYNC0, if the bus runs on it.

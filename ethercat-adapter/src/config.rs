@@ -103,6 +103,9 @@ pub struct BusSection {
     pub distributed_clocks: DcMode,
     /// The bus's timing histograms go to the log this often while it runs, s.
     pub report_every_s: f64,
+    /// Frames per cycle: 1 (the loop's command goes with the next cycle's frame) or 2 (it
+    /// goes the moment it is written, in a second frame; needs SYNC0).
+    pub frames_per_cycle: u8,
 }
 
 impl Default for BusSection {
@@ -111,6 +114,7 @@ impl Default for BusSection {
             reply_timeout_fraction: 0.5,
             distributed_clocks: DcMode::Off,
             report_every_s: 10.0,
+            frames_per_cycle: 1,
         }
     }
 }
@@ -231,6 +235,21 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
                 file.rate_hz
             ),
         ));
+    }
+    match (file.bus.frames_per_cycle, file.bus.distributed_clocks) {
+        (1, _) | (2, DcMode::Sync0) => {}
+        (2, DcMode::Off) => {
+            return Err(bad(
+                "bus.frames_per_cycle",
+                "2 needs bus.distributed_clocks = \"sync0\": without DC the drive runs a cycle on every frame of process data, so a second frame would be a second drive cycle".into(),
+            ));
+        }
+        (n, _) => {
+            return Err(bad(
+                "bus.frames_per_cycle",
+                format!("must be 1 or 2, got {n}"),
+            ));
+        }
     }
     if file.watchdog.command_timeout_cycles == 0 {
         return Err(bad(

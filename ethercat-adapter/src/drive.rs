@@ -1,7 +1,9 @@
 //! The drive as the plant side's [`Hardware`]: each sync instant is one bus cycle (one
 //! frame): the controlword and target torque of the command in effect go out, the
-//! statusword and position come back and are the sample. Bus faults and drive faults are
-//! counted and flagged on the samples; the CiA 402 state machine follows the loop's command.
+//! statusword and position come back and are the sample. With [`Frames::Two`] the loop's
+//! command goes out the moment it comes, in a second frame of the same period. Bus faults
+//! and drive faults are counted and flagged on the samples; the CiA 402 state machine
+//! follows the loop's command.
 
 use plant_emulator::adapter::{Hardware, SampleStatus};
 
@@ -35,6 +37,17 @@ pub enum DriveEvent {
     Cycle(CycleTimes),
 }
 
+/// Frames per bus cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Frames {
+    /// One: the loop's command goes out with the next cycle's frame.
+    One,
+    /// Two: the inputs at the sync instant, then the loop's command as soon as it is
+    /// written, up to the last instant whose frame is back before the next sync instant.
+    /// On DC SYNC0 the drive applies it at the next pulse, a period sooner than one frame.
+    Two,
+}
+
 /// Counters of the bus.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BusCounters {
@@ -48,6 +61,10 @@ pub struct BusCounters {
     pub not_op: u64,
     /// Requests to return to Op.
     pub op_requests: u64,
+    /// Second frames (commands sent in their own period), and of them those lost.
+    pub command_frames: u64,
+    /// See `command_frames`.
+    pub command_frames_lost: u64,
 }
 
 /// The axis's drive on the bus.
@@ -79,6 +96,13 @@ pub struct EthercatDrive<E: FnMut(DriveEvent)> {
     /// Bus counters.
     pub counters: BusCounters,
     last_cycle_ns: u64,
+    frames: Frames,
+    period_ns: u64,
+    /// The last sync instant, and the deadline for its second frame.
+    sync_ns: u64,
+    command_until_ns: u64,
+    /// Sync instant → the last second frame back, ns, for the next cycle's times.
+    command_out_ns: Option<u64>,
     on_event: E,
 }
 
@@ -89,13 +113,16 @@ const RESET_WINDOW: u64 = 20;
 const OP_REQUEST_EVERY: u64 = 50;
 
 impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
-    /// The drive at `position` on a bus in Op.
+    /// The drive at `position` on a bus in Op, cycling every `period_ns` with `frames`.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         bus: Cyclic,
         position: u16,
         layout: Layout,
         scaling: Scaling,
         safe: SafeAction,
+        frames: Frames,
+        period_ns: u64,
         on_event: E,
     ) -> Self {
         Self {
@@ -118,6 +145,11 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             status: SampleStatus::default(),
             counters: BusCounters::default(),
             last_cycle_ns: 0,
+            frames,
+            period_ns,
+            sync_ns: 0,
+            command_until_ns: 0,
+            command_out_ns: None,
             on_event,
         }
     }
@@ -163,6 +195,7 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
             },
             round_trip_ns: None,
             after_sync0_ns: None,
+            command_out_ns: self.command_out_ns.take(),
         };
         self.last_cycle_ns = start;
         if self.want_enabled {
@@ -234,26 +267,60 @@ impl<E: FnMut(DriveEvent)> EthercatDrive<E> {
         }
         (self.on_event)(DriveEvent::Cycle(times));
     }
+
+    /// The second frame: the command just written goes out now if its frame can be back
+    /// before the next sync instant; else with the next cycle's frame. The controlword is
+    /// the cycle's (the state machine steps once a cycle: a second word could undo its
+    /// fault-reset edge), the torque the new command's.
+    fn send_command(&mut self) {
+        if self.frames == Frames::One || servo_rt::now_ns() >= self.command_until_ns {
+            return;
+        }
+        servo_rt::alloc::count_this_thread(true);
+        let out = Outputs {
+            controlword: self.last_cw,
+            ..self.outputs()
+        };
+        let layout = self.layout;
+        let r = self
+            .bus
+            .exchange(self.position, |buf| layout.write_outputs(&out, buf), |_| {});
+        self.counters.command_frames += 1;
+        if r == Exchange::Ok {
+            self.command_out_ns = Some(servo_rt::now_ns() - self.sync_ns);
+        } else {
+            // The next cycle's frame carries the command again, and judges the bus.
+            self.counters.command_frames_lost += 1;
+        }
+        servo_rt::alloc::count_this_thread(false);
+    }
 }
 
 impl<E: FnMut(DriveEvent)> Hardware for EthercatDrive<E> {
-    fn latch_m(&mut self, _t_ns: u64) -> f64 {
+    fn latch_m(&mut self, t_ns: u64) -> f64 {
         // The bus cycle's allocations are counted (there must be none after bring-up).
         servo_rt::alloc::count_this_thread(true);
         self.cycle();
         servo_rt::alloc::count_this_thread(false);
+        self.sync_ns = t_ns;
+        self.command_until_ns = t_ns + self.period_ns - self.bus.reply_timeout_ns();
         self.position_m
     }
 
     fn drive(&mut self, force_n: f64, _at_ns: u64) {
-        // The command goes out with the next frame (one frame per cycle).
         self.want_enabled = true;
         self.force_n = force_n;
+        self.send_command();
     }
 
     fn drive_safe(&mut self, _force_n: f64, _at_ns: u64) {
         self.want_enabled = false;
         self.force_n = 0.0;
+        self.send_command();
+    }
+
+    fn takes_commands_until_ns(&self) -> Option<u64> {
+        (self.frames == Frames::Two).then_some(self.command_until_ns)
     }
 
     fn status(&self) -> SampleStatus {

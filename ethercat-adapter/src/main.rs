@@ -9,7 +9,7 @@ use std::sync::atomic::Ordering;
 use clap::{Parser, Subcommand};
 use crossbeam_queue::ArrayQueue;
 use ethercat_adapter::bus::{Bus, SubDeviceInfo};
-use ethercat_adapter::drive::{DriveEvent, EthercatDrive};
+use ethercat_adapter::drive::{DriveEvent, EthercatDrive, Frames};
 use ethercat_adapter::pdo::{Layout, Object};
 use ethercat_adapter::scaling::Scaling;
 use ethercat_adapter::stats::{BusTimes, CycleTimes};
@@ -181,6 +181,12 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         }
     }
     let cyclic_on_dc = cyclic.sync0().is_some();
+    // Two frames only where the drive applies its outputs on SYNC0 (the config asks for it
+    // with SYNC0; a drive without DC was warned of above).
+    let frames = match f.bus.frames_per_cycle {
+        2 if cyclic_on_dc => Frames::Two,
+        _ => Frames::One,
+    };
     let layout = Layout::new(&cfg.rx, &cfg.tx);
     if cyclic.lengths(at) != Some(layout.lengths()) {
         return Err(format!(
@@ -191,8 +197,12 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         ));
     }
     info!(
-        "bus in Op: {} Hz, one frame per cycle, {}, reply timeout {} µs, {:.3} N per per mille of torque",
+        "bus in Op: {} Hz, {} per cycle, {}, reply timeout {} µs, {:.3} N per per mille of torque",
         f.rate_hz,
+        match frames {
+            Frames::One => "one frame",
+            Frames::Two => "two frames (inputs, then the command as it comes)",
+        },
         if cyclic_on_dc {
             "on DC SYNC0"
         } else {
@@ -252,6 +262,8 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         layout,
         scaling,
         f.drive.safe.action(),
+        frames,
+        period_ns,
         move |ev| {
             // Full queues drop (the log thread stalled): the cycle never waits for it.
             let _ = match ev {
@@ -283,7 +295,7 @@ fn run(path: &std::path::Path) -> Result<(), String> {
     let c = c?;
     let b = hw.counters;
     info!(
-        "ethercat-adapter: stopped: {} samples, {} commands ({} late); bus {} cycles, {} lost frames, {} wrong working counters, {} cycles out of Op, {} requests back to Op; bus cycle allocations {}",
+        "ethercat-adapter: stopped: {} samples, {} commands ({} late); bus {} cycles, {} lost frames, {} wrong working counters, {} cycles out of Op, {} requests back to Op, {} command frames ({} lost); bus cycle allocations {}",
         c.samples,
         c.commands,
         c.late_commands,
@@ -292,6 +304,8 @@ fn run(path: &std::path::Path) -> Result<(), String> {
         b.wrong_wkc,
         b.not_op,
         b.op_requests,
+        b.command_frames,
+        b.command_frames_lost,
         servo_rt::alloc::counted()
     );
     for l in times.lines() {

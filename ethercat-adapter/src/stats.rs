@@ -73,6 +73,8 @@ pub struct CycleTimes {
     pub round_trip_ns: Option<u64>,
     /// With DC SYNC0: where the frame passed the drive's clock after its edge, ns.
     pub after_sync0_ns: Option<u64>,
+    /// With two frames: the sync instant of the cycle before → its command's frame back, ns.
+    pub command_out_ns: Option<u64>,
 }
 
 /// The bus's timing histograms since the start.
@@ -84,6 +86,8 @@ pub struct BusTimes {
     pub cycle_time: Histogram,
     /// With SYNC0: where each frame passed the drive's clock after its edge.
     pub after_sync0: Histogram,
+    /// With two frames: sync instant → the command's frame back.
+    pub command_out: Histogram,
 }
 
 impl BusTimes {
@@ -98,9 +102,12 @@ impl BusTimes {
         if let Some(ns) = t.after_sync0_ns {
             self.after_sync0.record(ns);
         }
+        if let Some(ns) = t.command_out_ns {
+            self.command_out.record(ns);
+        }
     }
 
-    /// One line per histogram (the SYNC0 one only with DC).
+    /// One line per histogram (the SYNC0 one only with DC, the command's with two frames).
     pub fn lines(&self) -> Vec<String> {
         let mut l = vec![
             format!("frame round trip: {}", self.round_trip.summary()),
@@ -108,6 +115,12 @@ impl BusTimes {
         ];
         if self.after_sync0.count() > 0 {
             l.push(format!("frame after SYNC0: {}", self.after_sync0.summary()));
+        }
+        if self.command_out.count() > 0 {
+            l.push(format!(
+                "sync → command frame back: {}",
+                self.command_out.summary()
+            ));
         }
         l
     }

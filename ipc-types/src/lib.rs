@@ -179,7 +179,7 @@ pub mod trace_flags {
 }
 
 /// Every signal of one cycle of the loop, published by the daemon each cycle.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct TraceSample {
     /// Cycle.

@@ -46,6 +46,12 @@ pub trait Hardware {
     fn first_sync_ns(&mut self, now_ns: u64) -> u64 {
         now_ns
     }
+    /// Until when in the period of the last latch the hardware takes the loop's command the
+    /// moment it is written (it can send it at once: a second frame in the period), or
+    /// `None`: the command goes out when the period closes, with the next latch.
+    fn takes_commands_until_ns(&self) -> Option<u64> {
+        None
+    }
 }
 
 /// What a [`Hardware`] reports with a sample: [`encoder_flags`] bits and, with
@@ -187,6 +193,8 @@ pub struct Commands {
     idle: u64,
     /// On the safe input for want of commands.
     lost: bool,
+    /// A command took effect in the open period before it closed ([`Commands::take_now`]).
+    taken: bool,
     /// The force in effect, as the samples report it.
     pub applied_n: f64,
     /// Counters.
@@ -202,6 +210,7 @@ impl Commands {
             last: None,
             idle: 0,
             lost: true,
+            taken: false,
             applied_n: 0.0,
             counters: Counters::default(),
         }
@@ -228,13 +237,33 @@ impl Commands {
         end_ns: u64,
         on_event: &mut impl FnMut(Event),
     ) {
+        let taken = std::mem::take(&mut self.taken);
         match self.pending {
             Some(c) if c.timestamp_ns < end_ns => {
                 self.pending = None;
                 self.take(hw, c, cycle, start_ns, on_event);
             }
+            _ if taken => {}
             _ => self.starve(hw, cycle, start_ns, on_event),
         }
+    }
+
+    /// The pending command takes effect now, inside the open period `cycle` that began at
+    /// `start_ns` (for hardware that sends it at once); true once it is the period's own
+    /// command (of `cycle` or a later one), not a late one of a period before.
+    pub fn take_now<H: Hardware>(
+        &mut self,
+        hw: &mut H,
+        cycle: u64,
+        start_ns: u64,
+        on_event: &mut impl FnMut(Event),
+    ) -> bool {
+        let Some(c) = self.pending.take() else {
+            return false;
+        };
+        self.take(hw, c, cycle, start_ns, on_event);
+        self.taken = true;
+        c.cycle >= cycle
     }
 
     fn take<H: Hardware>(
@@ -563,6 +592,7 @@ fn run_own_clock<H: Hardware, F: SampleFilter>(
     sleep_until(t);
     let mut y = hw.latch_m(t);
     publish(filter, out, sample(k, t, y, cmds, hw), &mut cmds.counters);
+    take_on_arrival(hw, link, cmds, k, t, on_event)?;
     while !stop.load(Ordering::Relaxed) {
         sleep_until(t + period);
         let woke = now_ns();
@@ -584,6 +614,31 @@ fn run_own_clock<H: Hardware, F: SampleFilter>(
         }
         cmds.counters.unpublished += due - 1;
         publish(filter, out, sample(k, t, y, cmds, hw), &mut cmds.counters);
+        take_on_arrival(hw, link, cmds, k, t, on_event)?;
+    }
+    Ok(())
+}
+
+/// For hardware that sends a command the moment it comes ([`Hardware::takes_commands_until_ns`]):
+/// polls for the loop's command of period `k` (begun at `t`) until it is in effect or the
+/// hardware's deadline passes. Not while the commands are lost: nobody is writing them.
+fn take_on_arrival<H: Hardware>(
+    hw: &mut H,
+    link: &mut CommandLink<'_>,
+    cmds: &mut Commands,
+    k: u64,
+    t: u64,
+    on_event: &mut impl FnMut(Event),
+) -> Result<(), services::IpcError> {
+    let Some(until) = hw.takes_commands_until_ns() else {
+        return Ok(());
+    };
+    while !cmds.lost() && now_ns() < until {
+        cmds.offer(link.newest(on_event)?);
+        if cmds.take_now(hw, k, t, on_event) {
+            break;
+        }
+        std::hint::spin_loop();
     }
     Ok(())
 }
@@ -756,6 +811,31 @@ mod tests {
         period(&mut c, &mut hw, 2, None);
         assert_eq!(hw.driven[1], (7.0, 2 * T + 10_000, false));
         assert_eq!((c.counters.commands, c.counters.late_commands), (2, 1));
+    }
+
+    #[test]
+    fn a_command_taken_the_moment_it_comes_is_its_periods_and_the_close_keeps_it() {
+        // Timeout 1: a close that counted the period as one without a command would lose
+        // the commands after two periods of them being taken on arrival.
+        let (mut c, mut hw) = (Commands::new(1), FakeHardware::default());
+        let on = &mut |_| {};
+        for k in 0..5u64 {
+            // A late one of the period before first (it is not the period's own), then its own.
+            c.offer(command(k.saturating_sub(1), k * T + 5_000, -1.0));
+            assert_eq!(c.take_now(&mut hw, k, k * T, on), k == 0);
+            c.offer(command(k, k * T + 40_000, k as f64));
+            assert!(c.take_now(&mut hw, k, k * T, on));
+            c.close(&mut hw, k, k * T, (k + 1) * T, on);
+            assert_eq!(c.sample_flags(), 0, "period {k}");
+        }
+        assert_eq!(hw.driven.last(), Some(&(4.0, 4 * T + 40_000, false)));
+        assert_eq!((c.counters.commands, c.counters.late_commands), (10, 4));
+        assert_eq!(c.counters.zero_force_periods, 0);
+        // Nothing more comes: the timeout runs from the last one taken.
+        c.close(&mut hw, 5, 5 * T, 6 * T, on);
+        assert_eq!(c.sample_flags(), 0);
+        c.close(&mut hw, 6, 6 * T, 7 * T, on);
+        assert_eq!(c.sample_flags(), encoder_flags::NO_COMMAND);
     }
 
     #[test]

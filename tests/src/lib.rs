@@ -199,6 +199,21 @@ pub fn start_recorder(axis: &str, dir: &Path, out: &Path, extra: &[&str]) -> Pro
     p
 }
 
+/// Stops the recorder `rec` (SIGTERM: its file is then whole) and runs `tuner-client` with
+/// `args` on what it recorded; fails on either's error. The tool's (stdout, stderr).
+pub fn from_the_recording(rec: &mut Proc, args: &[&str]) -> (String, String) {
+    assert_eq!(
+        rec.terminate(Duration::from_secs(20)),
+        Some(0),
+        "{}",
+        rec.log_text()
+    );
+    let o = run("tuner-client", args);
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{stderr}");
+    (String::from_utf8_lossy(&o.stdout).into_owned(), stderr)
+}
+
 /// Lockstep needs no real-time priority; the plant at SCHED_FIFO, spinning on its core,
 /// would only crowd out the trace readers (a test's, the tuner's).
 pub fn calm(plant_cfg: String) -> String {

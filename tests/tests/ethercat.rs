@@ -346,43 +346,44 @@ fn ethercat_probe_rides_out_a_host_pause_in_an_eeprom_read() {
 fn ethercat_adapter_config_errors_name_the_file_the_key_and_the_reason() {
     let axis = axis("ecat-config");
     let dir = scratch(&axis);
-    let bad = adapter_config(
-        &axis,
-        "lo",
-        "[pdo]\nrx = [\"controlword\"]\ntx = [\"statusword\", \"position-actual\"]",
-    );
-    let p = write(&dir, "bad.toml", &bad);
-    let out = run("ethercat-adapter", &["--config", p.to_str().unwrap()]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(
-        err.contains(&format!("{}: pdo.rx: must map target-torque", p.display())),
-        "{err}"
-    );
-    let bad = adapter_config(&axis, "lo", DC_SYNC0).replace("rate_hz = 5000.0", "rate_hz = 3000.0");
-    let p = write(&dir, "bad-dc.toml", &bad);
-    let out = run("ethercat-adapter", &["--config", p.to_str().unwrap()]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(
-        err.contains(&format!(
-            "{}: bus.distributed_clocks: SYNC0 needs a period of whole ns",
-            p.display()
-        )),
-        "{err}"
-    );
-    let bad = adapter_config(&axis, "lo", "[bus]\nreport_every_s = 0.0");
-    let p = write(&dir, "bad-report.toml", &bad);
-    let out = run("ethercat-adapter", &["--config", p.to_str().unwrap()]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(
-        err.contains(&format!(
-            "{}: bus.report_every_s: must be in (0, 86400] s",
-            p.display()
-        )),
-        "{err}"
-    );
+    let cases = [
+        (
+            "bad-pdo.toml",
+            adapter_config(
+                &axis,
+                "lo",
+                "[pdo]\nrx = [\"controlword\"]\ntx = [\"statusword\", \"position-actual\"]",
+            ),
+            "pdo.rx: must map target-torque",
+        ),
+        (
+            "bad-dc.toml",
+            adapter_config(&axis, "lo", DC_SYNC0).replace("rate_hz = 5000.0", "rate_hz = 3000.0"),
+            "bus.distributed_clocks: SYNC0 needs a period of whole ns",
+        ),
+        (
+            "bad-report.toml",
+            adapter_config(&axis, "lo", "[bus]\nreport_every_s = 0.0"),
+            "bus.report_every_s: must be in (0, 86400] s",
+        ),
+        (
+            "bad-frames.toml",
+            adapter_config(&axis, "lo", "[bus]\nframes_per_cycle = 2"),
+            "bus.frames_per_cycle: 2 needs bus.distributed_clocks = \"sync0\"",
+        ),
+        (
+            "bad-frames3.toml",
+            adapter_config(&axis, "lo", &format!("{DC_SYNC0}\nframes_per_cycle = 3")),
+            "bus.frames_per_cycle: must be 1 or 2, got 3",
+        ),
+    ];
+    for (name, text, why) in cases {
+        let p = write(&dir, name, &text);
+        let out = run("ethercat-adapter", &["--config", p.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name}");
+        assert!(err.contains(&format!("{}: {why}", p.display())), "{err}");
+    }
 }
 
 /// The daemon's status once the wafer-exchange move to `target_m` is done.
@@ -645,6 +646,82 @@ fn ethercat_dc_sync0_at_the_loop_period_is_read_back_and_the_loop_runs_on_it() {
     );
     assert!(log.contains("frame after SYNC0: n "), "{log}");
     assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
+}
+
+/// Periods of the drive (SYNC0 pulses in Op) with two frames in them, from its log.
+fn drive_cycles_with_two(drive_log: &str) -> u64 {
+    count_after(drive_log, "with two")
+}
+
+/// The wafer-exchange move on DC SYNC0 with `frames` frames per cycle: (J, the SYNC0
+/// periods of the move and of them those that had two frames, the adapter's log).
+fn dc_move_with_frames(frames: u32) -> (f64, u64, u64, String) {
+    let axis = axis(&format!("ecat-frames{frames}"));
+    let ns = Netns::new();
+    let dir = scratch(&axis);
+    let _drive = Drive::start(&ns, &dir, &[]);
+    let stack = EcatStack::start(
+        &axis,
+        &ns,
+        &format!("{DC_SYNC0}\nframes_per_cycle = {frames}"),
+    );
+    let drive_log = || std::fs::read_to_string(dir.join("drive.log")).unwrap();
+    std::thread::sleep(Duration::from_millis(1100));
+    let (cycles0, two0) = (
+        drive_cycles(&drive_log()).0,
+        drive_cycles_with_two(&drive_log()),
+    );
+    command_ok(&axis, &["enable"]);
+    let (j, _) = wafer_exchange_cost(&axis);
+    let back = move_and_settle(&axis, 0.0);
+    assert_eq!(back["state"], "enabled", "{back}");
+    std::thread::sleep(Duration::from_millis(1100));
+    let (cycles, two) = (
+        drive_cycles(&drive_log()).0,
+        drive_cycles_with_two(&drive_log()),
+    );
+    let log = stack.stop(&axis);
+    eprintln!(
+        "ethercat DC move, {frames} frame(s) per cycle: J {j:.3e} m²; SYNC0 periods {}, with two frames {}; command delay p50 {} p99 {} µs, missed {}",
+        cycles - cycles0,
+        two - two0,
+        back["command_delay"]["p50_us"],
+        back["command_delay"]["p99_us"],
+        back["missed_samples"]
+    );
+    for l in log.lines().filter(|l| {
+        l.contains("round trip") || l.contains("command frame") || l.contains("stopped:")
+    }) {
+        eprintln!("{l}");
+    }
+    assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
+    (j, cycles - cycles0, two - two0, log)
+}
+
+#[test]
+fn ethercat_two_frames_per_cycle_send_the_command_in_its_own_period() {
+    let _rt = realtime_turn();
+    let (j1, cycles1, two1, log1) = dc_move_with_frames(1);
+    assert!(log1.contains("one frame per cycle, on DC SYNC0"), "{log1}");
+    // Only where a host stall held a frame past its pulse into the next period.
+    assert!(
+        (two1 as f64) < 0.02 * cycles1 as f64,
+        "one frame per cycle, yet {two1} of {cycles1} periods had two"
+    );
+    assert_eq!(count_before(&log1, " command frames"), 0, "{log1}");
+    let (j2, cycles2, two2, log2) = dc_move_with_frames(2);
+    assert!(
+        log2.contains("two frames (inputs, then the command as it comes) per cycle, on DC SYNC0"),
+        "{log2}"
+    );
+    // The command of nearly every period went out in it (a host stall costs a few: counted).
+    assert!(
+        two2 as f64 > 0.95 * cycles2 as f64,
+        "{two2} of {cycles2} SYNC0 periods had the command's frame"
+    );
+    assert!(log2.contains("sync → command frame back: n "), "{log2}");
+    eprintln!("J two frames / one frame: {:.3}", j2 / j1);
+    assert!(j1.is_finite() && j2.is_finite());
 }
 
 #[test]

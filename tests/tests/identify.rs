@@ -275,24 +275,15 @@ fn identify_from_the_recording_of_a_realtime_run_gives_the_live_result_bit_for_b
     std::thread::sleep(Duration::from_secs(4));
     let dir = &stack.dir;
     let file = dir.join("identify.mcap");
-    let rec = start_recorder(&axis, dir, &file, &[]);
+    let mut rec = start_recorder(&axis, dir, &file, &[]);
     let out = dir.join("live");
     let (ok, live, err) = identify(&axis, &out, &[]);
     assert!(ok, "{err}");
     std::thread::sleep(Duration::from_millis(300));
-    let mut rec = rec;
-    assert_eq!(
-        rec.terminate(Duration::from_secs(20)),
-        Some(0),
-        "{}",
-        rec.log_text()
-    );
-    let o = run(
-        "tuner-client",
+    let (offline, _) = from_the_recording(
+        &mut rec,
         &["identify", "--from", file.to_str().unwrap(), "--json"],
     );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let offline = String::from_utf8_lossy(&o.stdout);
     eprintln!("realtime: {live}");
     assert_eq!(
         offline, live,

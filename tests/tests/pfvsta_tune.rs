@@ -164,19 +164,9 @@ fn tuned_over_ipc(rate_hz: u32) {
     // offline on the recording of the session gives the live table: the same cut of the
     // same samples through the same update, also where the live tuner lost trace samples
     // that the recorder kept and ran that trial again (offline takes the last run).
-    assert_eq!(
-        rec.terminate(Duration::from_secs(10)),
-        Some(0),
-        "{}",
-        rec.log_text()
-    );
-    let o = run(
-        "tuner-client",
-        &["offline", file.to_str().unwrap(), "--json"],
-    );
-    let offline_stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{offline_stderr}");
-    let offline: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let (offline, offline_stderr) =
+        from_the_recording(&mut rec, &["offline", file.to_str().unwrap(), "--json"]);
+    let offline: serde_json::Value = serde_json::from_str(&offline).expect("JSON");
     assert_eq!(
         offline["iterations"], tune["iterations"],
         "{offline_stderr}"

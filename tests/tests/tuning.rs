@@ -256,19 +256,8 @@ fn a_stall_injected_in_a_realtime_session_repeats_its_experiment_and_offline_giv
         stderr.contains("tuner-client: repeating the experiment: "),
         "the disturbed experiment was repeated: {stderr}"
     );
-    assert_eq!(
-        rec.terminate(Duration::from_secs(10)),
-        Some(0),
-        "{}",
-        rec.log_text()
-    );
-    let o = run(
-        "tuner-client",
-        &["offline", file.to_str().unwrap(), "--json"],
-    );
-    let offline_stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{offline_stderr}");
-    let offline: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let (offline, _) = from_the_recording(&mut rec, &["offline", file.to_str().unwrap(), "--json"]);
+    let offline: serde_json::Value = serde_json::from_str(&offline).expect("JSON");
     eprintln!(
         "live {}\noffline {}",
         live["iterations"], offline["iterations"]

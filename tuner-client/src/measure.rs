@@ -192,28 +192,17 @@ mod tests {
     fn sample(cycle: u64, v: f64, a: f64, active: bool, e: f64, delay_ns: u32) -> TraceSample {
         TraceSample {
             cycle,
-            timestamp_ns: 0,
-            r_m: 0.0,
             v_mps: v,
             a_mps2: a,
-            y_m: 0.0,
             e_m: e,
-            sliding: 0.0,
-            u_ff_n: 0.0,
-            u_fb_n: 0.0,
-            u_sw_n: 0.0,
-            u_n: 0.0,
-            gains_version: 0,
-            profile_start_cycle: 0,
             state: 1,
             flags: if active {
                 trace_flags::PROFILE_ACTIVE
             } else {
                 0
             },
-            wake_ns: 0,
             command_delay_ns: delay_ns,
-            u_exc_n: 0.0,
+            ..TraceSample::default()
         }
     }
 

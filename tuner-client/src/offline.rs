@@ -237,36 +237,11 @@ mod tests {
                     cycle: (3 * i + k) as u64,
                     gains_version: v,
                     flags: trace_flags::TRIAL,
-                    ..at_rest()
+                    ..TraceSample::default()
                 });
             }
         }
         rec
-    }
-
-    /// A sample of an axis at rest, of no version.
-    fn at_rest() -> TraceSample {
-        TraceSample {
-            cycle: 0,
-            timestamp_ns: 0,
-            r_m: 0.0,
-            v_mps: 0.0,
-            a_mps2: 0.0,
-            y_m: 0.0,
-            e_m: 0.0,
-            sliding: 0.0,
-            u_ff_n: 0.0,
-            u_fb_n: 0.0,
-            u_sw_n: 0.0,
-            u_n: 0.0,
-            gains_version: 0,
-            profile_start_cycle: 0,
-            state: 0,
-            flags: 0,
-            wake_ns: 0,
-            command_delay_ns: 0,
-            u_exc_n: 0.0,
-        }
     }
 
     #[test]

@@ -59,6 +59,34 @@ pub struct Options {
 /// The windowed error of one experiment and its sensitivities to the parameters asked.
 type Windowed = (Vec<f64>, Vec<Vec<f64>>);
 
+/// The windowed error of a scan cut from the trace and its sensitivities to `params`,
+/// through the nominal `plant`: live and offline alike.
+fn windowed_cut(
+    cut: &ScanCut,
+    spec: &PfvstaSpec,
+    period_s: f64,
+    plant: &FixedSs<2>,
+    params: &[PfvstaParam],
+    smoothing: Smoothing,
+) -> Result<Windowed, String> {
+    let signals = Signals {
+        first_tried: cut.first_tried,
+        error_m: &cut.e_m,
+        sliding: &cut.sliding,
+        accel_mps2: &cut.accel_mps2,
+    };
+    windowed(
+        signals,
+        &cut.window,
+        spec,
+        period_s,
+        plant,
+        params,
+        smoothing,
+    )
+    .map_err(|e| e.to_string())
+}
+
 /// Where the experiments run.
 trait ScanExperiments {
     /// Runs the scan with `spec`.
@@ -150,22 +178,15 @@ impl Live {
                 Rule::new(period_s, plant_waits, mass, v)
             })
         })?;
-        let signals = Signals {
-            first_tried: cut.first_tried,
-            error_m: &cut.e_m,
-            sliding: &cut.sliding,
-            accel_mps2: &cut.accel_mps2,
-        };
-        windowed(
-            signals,
-            &cut.window,
+        windowed_cut(
+            &cut,
             spec,
             self.period_s,
             &self.plant,
             params,
             self.smoothing,
         )
-        .map_err(|e| Failed::Fatal(e.to_string()))
+        .map_err(Failed::Fatal)
     }
 }
 
@@ -313,22 +334,8 @@ pub fn offline(
         let rule = |v| Rule::new(period_s, plant_waits, mass, v);
         let m = cut_scan(&trace[..end], c, v, rule).and_then(|cut| {
             let params = tuner.params();
-            let signals = Signals {
-                first_tried: cut.first_tried,
-                error_m: &cut.e_m,
-                sliding: &cut.sliding,
-                accel_mps2: &cut.accel_mps2,
-            };
-            windowed(
-                signals,
-                &cut.window,
-                &spec,
-                period_s,
-                &plant,
-                &params,
-                cfg.smoothing,
-            )
-            .map_err(|e| CutError::Invalid(e.to_string()))
+            windowed_cut(&cut, &spec, period_s, &plant, &params, cfg.smoothing)
+                .map_err(CutError::Invalid)
         });
         match m {
             Ok((e, columns)) => rows.push(tuner.observe(spec, &e, columns)),

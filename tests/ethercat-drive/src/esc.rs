@@ -58,7 +58,10 @@ pub struct Esc {
     pub op_cycles: u64,
     /// See `op_cycles`.
     pub op_cycles_fresh: u64,
-    frame_since_cycle: bool,
+    /// Of `op_cycles_fresh`, those with two or more process-data frames (the MainDevice
+    /// sent its command in a second frame of the period).
+    pub op_cycles_two: u64,
+    frames_since_cycle: u32,
     /// Local time of the frame being processed, ns.
     rx_local_ns: u64,
 }
@@ -97,7 +100,8 @@ impl Esc {
             dc: dc.then(DcClock::new),
             op_cycles: 0,
             op_cycles_fresh: 0,
-            frame_since_cycle: false,
+            op_cycles_two: 0,
+            frames_since_cycle: 0,
             rx_local_ns: 0,
         };
         if dc {
@@ -203,7 +207,7 @@ impl Esc {
             }
         }
         if cyclic {
-            self.frame_since_cycle = true;
+            self.frames_since_cycle += 1;
             // Free run: the frame is the drive's cycle. With SYNC0, the pulse is.
             if !self.dc.as_ref().is_some_and(DcClock::sync0_running) {
                 self.process_data_cycle();
@@ -229,11 +233,12 @@ impl Esc {
     fn process_data_cycle(&mut self) {
         if self.state() == al::OP {
             self.op_cycles += 1;
-            self.op_cycles_fresh += u64::from(self.frame_since_cycle);
+            self.op_cycles_fresh += u64::from(self.frames_since_cycle > 0);
+            self.op_cycles_two += u64::from(self.frames_since_cycle > 1);
             self.od.unpack_outputs(&self.mem[sii::PD_OUT as usize..]);
             self.drive.cycle(&mut self.od);
         }
-        self.frame_since_cycle = false;
+        self.frames_since_cycle = 0;
         if self.state() >= al::SAFE_OP {
             let mut inputs = [0u8; 64];
             let n = self.od.len(1).min(64);

@@ -230,8 +230,8 @@ fn report(esc: &esc::Esc) {
         format!("SYNC0 pulses {} ({} late), ", dc.pulses, dc.late)
     });
     eprintln!(
-        "ethercat-drive: {sync0}cycles in Op {}, with a new frame {}",
-        esc.op_cycles, esc.op_cycles_fresh
+        "ethercat-drive: {sync0}cycles in Op {}, with a new frame {}, with two {}",
+        esc.op_cycles, esc.op_cycles_fresh, esc.op_cycles_two
     );
 }
 
