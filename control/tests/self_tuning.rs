@@ -55,6 +55,7 @@ fn wide_open() -> TunerConfig {
             kappa_max: 1e6,
             eps_min: 1e-9,
             eps_max: 1e3,
+            max_kappa_over_eps: None,
         },
         ..TunerConfig::default()
     }
@@ -116,6 +117,7 @@ fn steps_stay_inside_the_bounds_and_hold_the_bound_coordinate() {
         kappa_max: 101.0,
         eps_min: 0.001,
         eps_max: 0.02,
+        max_kappa_over_eps: None,
     };
     let cfg = TunerConfig {
         bounds,
@@ -156,4 +158,25 @@ fn a_worse_experiment_is_rejected_and_beta_halved_from_the_best() {
     assert!(
         ((second.next.kappa() - g0.kappa()) - 0.5 * (first.next.kappa() - g0.kappa())).abs() < 1e-9
     );
+}
+
+#[test]
+fn gains_past_the_kappa_over_eps_limit_are_projected_onto_it_keeping_kappa() {
+    let b = GainBounds {
+        max_kappa_over_eps: Some(20_000.0),
+        ..GainBounds::default()
+    };
+    let g = b.project(150.0, 0.001);
+    assert_eq!(g.kappa(), 150.0);
+    assert!((g.eps() - 0.0075).abs() < 1e-15, "{g:?}");
+    let g = b.project(100.0, 0.01);
+    assert_eq!((g.kappa(), g.eps()), (100.0, 0.01));
+    // Where ε cannot rise far enough, κ comes down to the limit.
+    let b = GainBounds {
+        max_kappa_over_eps: Some(5.0),
+        ..GainBounds::default()
+    };
+    let g = b.project(150.0, 0.001);
+    assert_eq!(g.eps(), 0.02);
+    assert!((g.kappa() - 0.1).abs() < 1e-12, "{g:?}");
 }

@@ -8,7 +8,7 @@
 //! sees the local slope and stalls on the flat, low-κ side (from Fig. 5's κ = 20 corners at
 //! κ ≈ 27, 4.6× the least cost). So the session first measures the start and a coarse scan
 //! of κ along κ/ε just inside the limit, then runs seed 000's Gauss-Newton update from the
-//! best of them.
+//! best of them, bounded by the limit too.
 
 use std::collections::VecDeque;
 
@@ -121,15 +121,18 @@ pub struct Tuning {
 
 impl Tuning {
     /// A fresh tuner for the law of `k`.
-    pub fn new(k: &LawKnowledge, cfg: TunerConfig) -> Result<Self, String> {
+    pub fn new(k: &LawKnowledge, mut cfg: TunerConfig) -> Result<Self, String> {
         if k.spec.mode == IsmcMode::Pd {
             return Err("the daemon's ISMC runs in PD mode: κ and ε do nothing to tune".into());
         }
+        let limit = k.kappa_over_eps_limit(0.0)?;
+        // Gauss-Newton stays inside the limit too: past it J is rough (`GainBounds`).
+        cfg.bounds.max_kappa_over_eps = limit;
         Ok(Self {
             model: SensitivityModel::new(&k.model, k.spec.derivative).map_err(|e| e.0)?,
             mode: k.spec.mode,
             cfg,
-            limit: k.kappa_over_eps_limit(0.0)?,
+            limit,
             scan: Some(VecDeque::new()),
             best: None,
             tuner: SelfTuner::new(cfg),

@@ -25,26 +25,41 @@ pub struct GainBounds {
     pub eps_min: f64,
     /// Largest ε, m/s.
     pub eps_max: f64,
+    /// Largest κ/ε, N·s/m: the boundary-layer stability limit of the model
+    /// (`crate::ismc::stability`), past which the loop chatters and J is a lottery (on the
+    /// perturbed wafer stage over IPC one gain pair gave 5.7e-8 to 1.2e-7 m² in 8 runs), so
+    /// that the best of many experiments there is a lucky draw, not better gains.
+    pub max_kappa_over_eps: Option<f64>,
 }
 
 impl Default for GainBounds {
-    /// Fig. 5's axes: κ ∈ [0, 150], ε ∈ [0.001, 0.02].
+    /// Fig. 5's axes: κ ∈ [0, 150], ε ∈ [0.001, 0.02]; no limit on κ/ε.
     fn default() -> Self {
         Self {
             kappa_min: 0.0,
             kappa_max: 150.0,
             eps_min: 0.001,
             eps_max: 0.02,
+            max_kappa_over_eps: None,
         }
     }
 }
 
 impl GainBounds {
-    /// The nearest gains inside the bounds.
+    /// The nearest gains inside the bounds: past the κ/ε limit, ε raised to it (J falls with
+    /// κ along the limit, so κ is kept where ε can be).
     pub fn project(&self, kappa: f64, eps: f64) -> IsmcGains {
+        let kappa = kappa.clamp(self.kappa_min, self.kappa_max);
+        let mut eps = eps.clamp(self.eps_min, self.eps_max);
+        let Some(limit) = self.max_kappa_over_eps else {
+            return IsmcGains { kappa, eps };
+        };
+        if kappa > limit * eps {
+            eps = (kappa / limit).min(self.eps_max);
+        }
         IsmcGains {
-            kappa: kappa.clamp(self.kappa_min, self.kappa_max),
-            eps: eps.clamp(self.eps_min, self.eps_max),
+            kappa: kappa.min(limit * eps),
+            eps,
         }
     }
 }
