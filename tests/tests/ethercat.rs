@@ -577,151 +577,156 @@ fn ethercat_wrong_working_counter_faults_after_the_configured_count() {
 
 const DC_SYNC0: &str = "[bus]\ndistributed_clocks = \"sync0\"";
 
-/// The last "cycles in Op N, with a new frame M" of the drive's log: (N, M).
-fn drive_cycles(drive_log: &str) -> (u64, u64) {
-    (
-        count_after(drive_log, "cycles in Op"),
-        count_after(drive_log, "with a new frame"),
-    )
+/// The drive's periods so far (SYNC0 pulses in Op), of them those with a frame and those
+/// with two, from the last report in its log.
+fn drive_cycles(drive_log: &str) -> [u64; 3] {
+    ["cycles in Op", "with a new frame", "with two"].map(|k| count_after(drive_log, k))
 }
 
-#[test]
-fn ethercat_dc_sync0_at_the_loop_period_is_read_back_and_the_loop_runs_on_it() {
-    let _rt = realtime_turn();
-    let axis = axis("ecat-dc");
-    let ns = Netns::new();
-    let dir = scratch(&axis);
-    let _drive = Drive::start(&ns, &dir, &[]);
-    let stack = EcatStack::start(&axis, &ns, &format!("{DC_SYNC0}\nreport_every_s = 1.0"));
-    let log = stack.adapter.log_text();
-    // Read back by the adapter from the drive's registers, and as the drive took it.
-    assert!(
-        log.contains("DC: SYNC0 cycle time 200000 ns, activation 0x03"),
-        "{log}"
-    );
-    assert!(log.contains("one frame per cycle, on DC SYNC0"), "{log}");
-    let drive_log = || std::fs::read_to_string(dir.join("drive.log")).unwrap();
-    assert!(
-        drive_log().contains("SYNC0 cycle time 200000 ns, activation 0x03"),
-        "{}",
-        drive_log()
-    );
-    // The drive reports each second: from one after the bring-up (whose frames come a
-    // millisecond apart) to one after the moves.
-    std::thread::sleep(Duration::from_millis(1100));
-    let (cycles0, fresh0) = drive_cycles(&drive_log());
-    command_ok(&axis, &["enable"]);
-    let (j, max_e) = wafer_exchange_cost(&axis);
-    let back = move_and_settle(&axis, 0.0);
-    assert_eq!(back["state"], "enabled", "{back}");
-    assert!(back["error_m"].as_f64().unwrap().abs() < 1e-6, "{back}");
-    // The histograms are in the log while it runs, not only at the stop.
-    wait_log(
-        &stack.adapter,
-        "so far, frame after SYNC0: n ",
-        Duration::from_secs(2),
-    );
-    std::thread::sleep(Duration::from_millis(1100));
-    let (cycles, fresh) = drive_cycles(&drive_log());
-    let (cycles, fresh) = (cycles - cycles0, fresh - fresh0);
-    let log = stack.stop(&axis);
-    eprintln!(
-        "ethercat DC move: J {j:.3e} m², max |e| {max_e:.3e} m; SYNC0 periods in Op {cycles}, with a frame {fresh} ({:.4}); command delay p50 {} p99 {} µs, missed {}",
-        fresh as f64 / cycles as f64,
-        back["command_delay"]["p50_us"],
-        back["command_delay"]["p99_us"],
-        back["missed_samples"]
-    );
-    for l in log.lines().filter(|l| {
-        l.contains("round trip") || l.contains("after SYNC0") || l.contains("cycle time")
-    }) {
-        eprintln!("{l}");
-    }
-    // The drive ran on its pulses, and our frames came one between each two of them
-    // (a host stall costs a few: counted, not failed on).
-    assert!(cycles > 10_000, "{cycles} SYNC0 cycles in Op");
-    assert!(
-        fresh as f64 > 0.95 * cycles as f64,
-        "{fresh} of {cycles} SYNC0 periods had a frame"
-    );
-    assert!(log.contains("frame after SYNC0: n "), "{log}");
-    assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
+/// What a wafer-exchange move on DC SYNC0 showed.
+struct DcMove {
+    /// J over the window, m², and max |e| there, m.
+    j: f64,
+    max_e: f64,
+    /// The drive's periods during the move, with a frame, with two.
+    cycles: u64,
+    fresh: u64,
+    two: u64,
+    /// The adapter's log to its stop, and the drive's.
+    log: String,
+    drive_log: String,
 }
 
-/// Periods of the drive (SYNC0 pulses in Op) with two frames in them, from its log.
-fn drive_cycles_with_two(drive_log: &str) -> u64 {
-    count_after(drive_log, "with two")
-}
-
-/// The wafer-exchange move on DC SYNC0 with `frames` frames per cycle: (J, the SYNC0
-/// periods of the move and of them those that had two frames, the adapter's log).
-fn dc_move_with_frames(frames: u32) -> (f64, u64, u64, String) {
-    let axis = axis(&format!("ecat-frames{frames}"));
+/// The wafer-exchange move and back on DC SYNC0 with `frames` frames per cycle, the
+/// histograms logged each second.
+fn dc_move(name: &str, frames: u32) -> DcMove {
+    let axis = axis(name);
     let ns = Netns::new();
     let dir = scratch(&axis);
     let _drive = Drive::start(&ns, &dir, &[]);
     let stack = EcatStack::start(
         &axis,
         &ns,
-        &format!("{DC_SYNC0}\nframes_per_cycle = {frames}"),
+        &format!("{DC_SYNC0}\nframes_per_cycle = {frames}\nreport_every_s = 1.0"),
     );
     let drive_log = || std::fs::read_to_string(dir.join("drive.log")).unwrap();
+    // The drive reports each second: from one after the bring-up (whose frames come a
+    // millisecond apart) to one after the moves.
     std::thread::sleep(Duration::from_millis(1100));
-    let (cycles0, two0) = (
-        drive_cycles(&drive_log()).0,
-        drive_cycles_with_two(&drive_log()),
-    );
+    let before = drive_cycles(&drive_log());
     command_ok(&axis, &["enable"]);
-    let (j, _) = wafer_exchange_cost(&axis);
+    let (j, max_e) = wafer_exchange_cost(&axis);
     let back = move_and_settle(&axis, 0.0);
     assert_eq!(back["state"], "enabled", "{back}");
+    assert!(back["error_m"].as_f64().unwrap().abs() < 1e-6, "{back}");
     std::thread::sleep(Duration::from_millis(1100));
-    let (cycles, two) = (
-        drive_cycles(&drive_log()).0,
-        drive_cycles_with_two(&drive_log()),
-    );
+    let after = drive_cycles(&drive_log());
+    let [cycles, fresh, two] = [0, 1, 2].map(|i| after[i] - before[i]);
     let log = stack.stop(&axis);
     eprintln!(
-        "ethercat DC move, {frames} frame(s) per cycle: J {j:.3e} m²; SYNC0 periods {}, with two frames {}; command delay p50 {} p99 {} µs, missed {}",
-        cycles - cycles0,
-        two - two0,
-        back["command_delay"]["p50_us"],
-        back["command_delay"]["p99_us"],
-        back["missed_samples"]
+        "ethercat DC move, {frames} frame(s) per cycle: J {j:.3e} m², max |e| {max_e:.3e} m; SYNC0 periods in Op {cycles}, with a frame {fresh}, with two {two}; command delay p50 {} p99 {} µs, missed {}",
+        back["command_delay"]["p50_us"], back["command_delay"]["p99_us"], back["missed_samples"]
     );
     for l in log.lines().filter(|l| {
-        l.contains("round trip") || l.contains("command frame") || l.contains("stopped:")
+        !l.contains("so far")
+            && [
+                "round trip",
+                "after SYNC0",
+                "cycle time",
+                "command frame",
+                "stopped:",
+            ]
+            .iter()
+            .any(|k| l.contains(k))
     }) {
         eprintln!("{l}");
     }
     assert_eq!(count_after(&log, "bus cycle allocations"), 0, "{log}");
-    (j, cycles - cycles0, two - two0, log)
+    DcMove {
+        j,
+        max_e,
+        cycles,
+        fresh,
+        two,
+        log,
+        drive_log: drive_log(),
+    }
+}
+
+#[test]
+fn ethercat_dc_sync0_at_the_loop_period_is_read_back_and_the_loop_runs_on_it() {
+    let _rt = realtime_turn();
+    let m = dc_move("ecat-dc", 1);
+    // Read back by the adapter from the drive's registers, and as the drive took it.
+    assert!(
+        m.log
+            .contains("DC: SYNC0 cycle time 200000 ns, activation 0x03"),
+        "{}",
+        m.log
+    );
+    assert!(
+        m.log.contains("one frame per cycle, on DC SYNC0"),
+        "{}",
+        m.log
+    );
+    assert!(
+        m.drive_log
+            .contains("SYNC0 cycle time 200000 ns, activation 0x03"),
+        "{}",
+        m.drive_log
+    );
+    // The drive ran on its pulses, and our frames came one between each two of them
+    // (a host stall costs a few: counted, not failed on).
+    assert!(m.cycles > 10_000, "{} SYNC0 cycles in Op", m.cycles);
+    assert!(
+        m.fresh as f64 > 0.95 * m.cycles as f64,
+        "{} of {} SYNC0 periods had a frame",
+        m.fresh,
+        m.cycles
+    );
+    // The histograms are in the log while it runs ("so far"), not only at the stop.
+    assert!(m.log.contains("so far, frame after SYNC0: n "), "{}", m.log);
+    assert!(m.log.contains("frame after SYNC0: n "), "{}", m.log);
+    assert!(
+        m.j.is_finite() && m.max_e < 1e-3,
+        "J {} max |e| {}",
+        m.j,
+        m.max_e
+    );
 }
 
 #[test]
 fn ethercat_two_frames_per_cycle_send_the_command_in_its_own_period() {
     let _rt = realtime_turn();
-    let (j1, cycles1, two1, log1) = dc_move_with_frames(1);
-    assert!(log1.contains("one frame per cycle, on DC SYNC0"), "{log1}");
+    let one = dc_move("ecat-frames1", 1);
     // Only where a host stall held a frame past its pulse into the next period.
     assert!(
-        (two1 as f64) < 0.02 * cycles1 as f64,
-        "one frame per cycle, yet {two1} of {cycles1} periods had two"
+        (one.two as f64) < 0.02 * one.cycles as f64,
+        "one frame per cycle, yet {} of {} periods had two",
+        one.two,
+        one.cycles
     );
-    assert_eq!(count_before(&log1, " command frames"), 0, "{log1}");
-    let (j2, cycles2, two2, log2) = dc_move_with_frames(2);
+    assert_eq!(count_before(&one.log, " command frames"), 0, "{}", one.log);
+    let two = dc_move("ecat-frames2", 2);
     assert!(
-        log2.contains("two frames (inputs, then the command as it comes) per cycle, on DC SYNC0"),
-        "{log2}"
+        two.log
+            .contains("two frames (inputs, then the command as it comes) per cycle, on DC SYNC0"),
+        "{}",
+        two.log
     );
     // The command of nearly every period went out in it (a host stall costs a few: counted).
     assert!(
-        two2 as f64 > 0.95 * cycles2 as f64,
-        "{two2} of {cycles2} SYNC0 periods had the command's frame"
+        two.two as f64 > 0.95 * two.cycles as f64,
+        "{} of {} SYNC0 periods had the command's frame",
+        two.two,
+        two.cycles
     );
-    assert!(log2.contains("sync → command frame back: n "), "{log2}");
-    eprintln!("J two frames / one frame: {:.3}", j2 / j1);
-    assert!(j1.is_finite() && j2.is_finite());
+    assert!(
+        two.log.contains("sync → command frame back: n "),
+        "{}",
+        two.log
+    );
+    eprintln!("J two frames / one frame: {:.3}", two.j / one.j);
 }
 
 #[test]
