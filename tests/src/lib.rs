@@ -11,6 +11,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use ipc_types::{EncoderSample, TraceSample, services};
+use plant_emulator::adapter::MAX_CATCH_UP_NS;
 
 /// The directory of the release binaries (`cargo build --workspace --release`).
 pub fn bin_dir() -> PathBuf {
@@ -621,13 +622,13 @@ pub fn mcap_python() -> PathBuf {
 }
 
 /// Whether two encoder samples, `a` before `b`, lie on the plant's own grid of `period_ns`:
-/// stamped exactly the cycles apart, or (one cycle apart, more than
-/// `plant_emulator::adapter::MAX_CATCH_UP_NS` late) across a stall of the plant process that
-/// it took as paused time.
+/// stamped exactly the cycles apart, or one cycle apart across a stall of the plant process
+/// that it took as paused time (the instants it slept through, more than
+/// [`MAX_CATCH_UP_NS`], skipped on the same grid: a whole number of periods).
 pub fn on_the_plants_grid(a: &EncoderSample, b: &EncoderSample, period_ns: u64) -> bool {
     let dt = b.timestamp_ns - a.timestamp_ns;
     let dc = b.cycle - a.cycle;
-    dt == dc * period_ns || (dc == 1 && dt > period_ns + 1_000_000)
+    dt == dc * period_ns || (dc == 1 && dt % period_ns == 0 && dt > MAX_CATCH_UP_NS)
 }
 
 /// The periods from the one sample `from` first shows to the one sample `to` first shows
@@ -664,4 +665,52 @@ pub fn plant_unpublished(log: &str) -> u64 {
         .next()
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no count in {line:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(cycle: u64, timestamp_ns: u64) -> EncoderSample {
+        EncoderSample {
+            cycle,
+            timestamp_ns,
+            position_m: 0.0,
+            applied_force_n: 0.0,
+            flags: 0,
+            reserved: 0,
+        }
+    }
+
+    #[test]
+    fn a_pause_of_the_plant_is_on_its_grid_from_the_first_whole_period_past_the_limit() {
+        let t = 3_838_512_442_584;
+        // CI's case: six periods slept through (1.2 ms > 1 ms), taken as paused time.
+        assert!(on_the_plants_grid(
+            &at(1021, t),
+            &at(1022, t + 1_200_000),
+            200_000
+        ));
+        assert!(on_the_plants_grid(
+            &at(1021, t),
+            &at(1025, t + 800_000),
+            200_000
+        ));
+        // Off the grid: not a whole number of periods, or a pause no longer than the limit.
+        assert!(!on_the_plants_grid(
+            &at(1021, t),
+            &at(1022, t + 1_300_000),
+            200_000
+        ));
+        assert!(!on_the_plants_grid(
+            &at(1021, t),
+            &at(1022, t + 1_000_000),
+            200_000
+        ));
+        assert!(!on_the_plants_grid(
+            &at(1021, t),
+            &at(1022, t + 210_000),
+            200_000
+        ));
+    }
 }
