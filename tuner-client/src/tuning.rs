@@ -26,6 +26,13 @@ pub const SCAN_POINTS: usize = 4;
 /// (on the seed-000 stage J at 0.9 and 1.0 of the limit differs by < 0.1 % at κ = 150 N).
 const SCAN_OF_LIMIT: f64 = 0.9;
 
+/// Gauss-Newton's largest κ/ε, as a fraction of the limit. At the limit itself the boundary
+/// layer is marginally stable: on the perturbed stage the mean J of 4 runs of the same gains
+/// there varied by 12 % from session to session, and past it single runs by 2×. 5 % inside
+/// keeps the tuner off that edge where the model's limit is a little off the stage's, and
+/// costs nothing where J's least along the edge lies inside it (seed 000: at 0.93).
+const GN_OF_LIMIT: f64 = 0.95;
+
 /// How the gains of the next experiment were chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -127,7 +134,7 @@ impl Tuning {
         }
         let limit = k.kappa_over_eps_limit(0.0)?;
         // Gauss-Newton stays inside the limit too: past it J is rough (`GainBounds`).
-        cfg.bounds.max_kappa_over_eps = limit;
+        cfg.bounds.max_kappa_over_eps = limit.map(|l| GN_OF_LIMIT * l);
         Ok(Self {
             model: SensitivityModel::new(&k.model, k.spec.derivative).map_err(|e| e.0)?,
             mode: k.spec.mode,
