@@ -99,9 +99,25 @@ fn kill_daemon_sends_emulator_to_zero_force_and_a_new_daemon_starts_cleanly() {
         250,
         braked(wafer_plant_config(&axis, timeout_cycles, "")),
     );
-    command_ok(&axis, &["enable"]);
-    command_ok(&axis, &["move", "--to", "0.05", "--profile", "slow"]);
-    std::thread::sleep(Duration::from_millis(300));
+    // The kill must find a daemon driving the move. A host stall longer than its 50 ms of
+    // bad cycles faults it first, as it should: counted, and the move run again.
+    for stalls in 0.. {
+        command_ok(&axis, &["enable"]);
+        command_ok(&axis, &["move", "--to", "0.05", "--profile", "slow"]);
+        std::thread::sleep(Duration::from_millis(300));
+        let st = status(&axis, SECS(5));
+        if st["state"] == "enabled" {
+            break;
+        }
+        eprintln!(
+            "the daemon was {} before the kill ({}): counted, the move run again",
+            st["state"], st["fault_detail"]
+        );
+        assert!(stalls < 2, "not driving before the kill three times: {st}");
+        if st["state"] == "faulted" {
+            command_ok(&axis, &["reset"]);
+        }
+    }
     daemon.kill9();
     std::thread::sleep(Duration::from_millis(300));
     let samples = rec.finish();
