@@ -35,6 +35,11 @@ fn plant_config(axis: &str, perturb: &str, lockstep: bool) -> String {
 }
 
 fn identify(axis: &str, out: &Path, extra: &[&str]) -> (bool, String, String) {
+    identify_over(axis, out, "64", extra)
+}
+
+/// [`identify`] over `periods` periods of the signal.
+fn identify_over(axis: &str, out: &Path, periods: &str, extra: &[&str]) -> (bool, String, String) {
     let mut args = vec![
         "--axis",
         axis,
@@ -44,7 +49,7 @@ fn identify(axis: &str, out: &Path, extra: &[&str]) -> (bool, String, String) {
         "--amplitude",
         "20",
         "--periods",
-        "64",
+        periods,
         "--out",
         out.to_str().unwrap(),
         "--json",
@@ -164,7 +169,10 @@ fn identify_in_lockstep_meets_the_tolerances_on_the_shipped_and_a_perturbed_stag
         );
         command_ok(&axis, &["enable"]);
         let out = stack.dir.join("identify");
-        let (ok, stdout, stderr) = identify(&axis, &out, &["--signal", signal]);
+        // 128 periods: at the band's edge (coherence 0.9) one line's phase error has a
+        // standard deviation of about 1.7° over 64 periods, so the worst of some hundred
+        // lines came to 5.1° in one CI run against the 5° asked; twice the periods, √2 less.
+        let (ok, stdout, stderr) = identify_over(&axis, &out, "128", &["--signal", signal]);
         assert!(ok, "{what}: {stderr}");
         let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
         // A sweep spends less of the peak force on its crest than random phases.
