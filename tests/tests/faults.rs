@@ -485,3 +485,19 @@ fn a_user_without_access_to_the_shared_memory_is_told_so_in_one_line() {
         "{err}"
     );
 }
+
+#[test]
+fn the_status_right_after_a_command_shows_its_effect() {
+    let _rt = realtime_turn();
+    let axis = axis("status-now");
+    let stack = wafer_stack(&axis, "", true);
+    // The daemon publishes its status at 10 Hz: a status read just after a command must not
+    // be the one published before it.
+    for i in 0..10 {
+        let (cmd, state) = [("disable", "disabled"), ("enable", "enabled")][i % 2];
+        command_ok(&axis, &[cmd]);
+        let st = status(&axis, SECS(5));
+        assert_eq!(st["state"], state, "after `{cmd}` ({i}): {st}");
+    }
+    stack.stop(&axis);
+}

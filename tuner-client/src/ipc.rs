@@ -119,11 +119,6 @@ impl Axis {
         self.ports().gains().client().map_err(|e| e.to_string())
     }
 
-    /// The newest status sample (published at ≈ 10 Hz: up to 0.1 s old).
-    pub fn status(&self) -> Result<StatusSample, String> {
-        self.status_since(0)
-    }
-
     /// The first status sample taken after this call: for a decision on the state, which a
     /// request just before may have changed.
     pub fn status_now(&self) -> Result<StatusSample, String> {

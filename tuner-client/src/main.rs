@@ -41,7 +41,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Print the daemon's status.
+    /// Print the daemon's status: the first one published after this call (≈ 10 Hz), so
+    /// that it shows what a command just before did.
     Status {
         /// As one JSON object (with --watch: one per line).
         #[arg(long)]
@@ -379,7 +380,7 @@ fn run(cli: &Cli) -> Result<(), String> {
                     left > 0
                 });
             }
-            status::print(&cli.axis, &axis.status()?, *json);
+            status::print(&cli.axis, &axis.status_now()?, *json);
             return Ok(());
         }
         Command::Enable => (RequestKind::Enable, 0.0, None),
