@@ -180,3 +180,42 @@ fn gains_past_the_kappa_over_eps_limit_are_projected_onto_it_keeping_kappa() {
     assert_eq!(g.eps(), 0.02);
     assert!((g.kappa() - 0.1).abs() < 1e-12, "{g:?}");
 }
+
+#[test]
+fn a_rejected_point_on_a_bound_is_not_proposed_again() {
+    let lin = Linear::new();
+    let cfg = TunerConfig {
+        beta: 0.5,
+        max_relative_step: f64::INFINITY,
+        bounds: GainBounds {
+            kappa_min: 1.0,
+            kappa_max: 101.0,
+            eps_min: 1e-4,
+            eps_max: 0.02,
+            max_kappa_over_eps: Some(20_000.0),
+        },
+        ..wide_open()
+    };
+    let g0 = IsmcGains::new(100.0, 0.005).expect("gains");
+    let (e0, grads) = (lin.error(g0), lin.grads());
+    // The step from g0 leaves the box at κ = 101 and past the κ/ε limit, for β and for
+    // β/2: both are projected onto the same corner.
+    let corner = IsmcGains::new(101.0, 101.0 / 20_000.0).expect("gains");
+    for beta in [0.5, 0.25] {
+        assert_eq!(
+            update(g0, &e0, &grads, beta, &cfg).gains,
+            corner,
+            "the test needs β = {beta} projected onto the corner"
+        );
+    }
+    let mut tuner = SelfTuner::new(cfg);
+    let first = tuner.observe(g0, &e0, grads.clone());
+    assert_eq!(first.next, corner);
+    // The stage is not the model: the corner is worse.
+    let worse: Vec<f64> = e0.iter().map(|e| 2.0 * e).collect();
+    let second = tuner.observe(corner, &worse, lin.grads());
+    assert_eq!(second.verdict, Verdict::Rejected);
+    assert_ne!(second.next, corner, "β {}", second.beta);
+    assert!(second.beta < 0.25, "β {}", second.beta);
+    assert_eq!(tuner.best().unwrap().0, g0);
+}

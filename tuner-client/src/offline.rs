@@ -62,9 +62,9 @@ impl Recording {
     /// The trials a live session ran again, each with the version that did: a trial
     /// followed by the next trial of the very same parameters. The live tuner runs a trial it
     /// found disturbed again under a new version, also when what disturbed it (trace samples
-    /// lost to the tuner) left the recording whole; otherwise PFVSTA's tuner never proposes
-    /// the gains it just tried (it stops there) and ISMC's only after dozens of rejections in
-    /// a row, so of such a run only the last is the experiment it took.
+    /// lost to the tuner) left the recording whole; otherwise neither law's tuner proposes the
+    /// gains it just tried (where it would, it has converged and stops), so of such a run
+    /// only the last is the experiment it took.
     pub(crate) fn repeated_trials(&self) -> BTreeMap<u64, u64> {
         let trials: Vec<u64> = self
             .trace

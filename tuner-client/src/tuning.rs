@@ -187,6 +187,8 @@ impl Tuning {
                 .limit
                 .map_or(m.gains.kappa() / m.gains.eps(), |l| SCAN_OF_LIMIT * l);
             *scan = valley(&self.cfg.bounds, ratio);
+            // The start stands for a point of the scan that it is.
+            scan.retain(|g| *g != m.gains);
         }
         let next = scan.pop_front();
         let cost: f64 = m.window_error().iter().map(|x| x * x).sum();
@@ -222,9 +224,9 @@ impl Tuning {
     }
 }
 
-/// Runs `iterations` experiments from `start`; `on_row` sees each row as it is made. It
-/// proposes the gains just tried only once its step has shrunk to nothing (dozens of
-/// rejections in a row); a re-measurement there can still be accepted and move it on.
+/// Runs up to `iterations` experiments from `start`, fewer if the update proposes the gains
+/// just tried (converged: [`SelfTuner::observe`] proposes a rejected point again only where
+/// it is the best); `on_row` sees each row as it is made.
 pub fn tune(
     exp: &mut dyn Experiment,
     mut tuning: Tuning,
@@ -239,6 +241,11 @@ pub fn tune(
         on_row(&row);
         gains = row.next;
         rows.push(row);
+        // Nothing is left to learn; and so a trial followed by one of the same gains is a
+        // live tuner's repeat of a disturbed run, which is how offline tells them.
+        if row.next == row.tried {
+            break;
+        }
     }
     Ok(rows)
 }
@@ -367,6 +374,13 @@ mod tests {
                 b.cost,
                 b.tried
             );
+            // No gains are tried twice in a row: offline tells a live repeat by that.
+            assert!(
+                rows.windows(2).all(|w| w[1].tried != w[0].tried),
+                "from {start:?}: {rows:#?}"
+            );
+            let last = rows.last().unwrap();
+            assert!(rows.len() == 40 || last.next == last.tried, "{rows:#?}");
             // The scan came first, then only Gauss-Newton steps.
             let steps: Vec<Step> = rows.iter().map(|r| r.step).collect();
             assert!(

@@ -267,6 +267,10 @@ struct Best {
     grads: ErrorGradients,
 }
 
+/// Most halvings of β in one observation: 2⁻⁴⁰ of a step is no step (the best gains were
+/// tried again and rejected: the tuner is where it started).
+const MAX_HALVINGS: u32 = 40;
+
 /// The self-tuning loop as a state machine: it is told what each experiment measured and
 /// says what to try next. The experiments (simulated, or on the machine over IPC) are the
 /// caller's.
@@ -295,7 +299,8 @@ impl SelfTuner {
     }
 
     /// Takes the result of the experiment run with `tried` and returns the iteration row,
-    /// whose `next` is the gains for the next experiment.
+    /// whose `next` is the gains for the next experiment: `tried` again only where the step
+    /// from the best is projected back onto it (the tuner has converged, on a bound).
     pub fn observe(&mut self, tried: IsmcGains, e: &[f64], grads: ErrorGradients) -> Iteration {
         let cost: f64 = e.iter().map(|x| x * x).sum();
         let improved = self.best.as_ref().is_none_or(|b| cost < b.cost);
@@ -313,7 +318,17 @@ impl SelfTuner {
             Verdict::Rejected
         };
         let best = self.best.as_ref().expect("set above");
-        let up = update(best.gains, &best.e, &best.grads, self.beta, &self.cfg);
+        let mut up = update(best.gains, &best.e, &best.grads, self.beta, &self.cfg);
+        // A rejected point is not proposed again. A shorter step that still crosses a bound
+        // is projected back onto the very gains just rejected; measuring them again would
+        // only be rejected again and halve β, so β is halved now, without the experiment.
+        // As β shrinks the step ends inside the bounds, or at the best gains.
+        let mut halvings = 0;
+        while verdict == Verdict::Rejected && up.gains == tried && halvings < MAX_HALVINGS {
+            self.beta *= 0.5;
+            halvings += 1;
+            up = update(best.gains, &best.e, &best.grads, self.beta, &self.cfg);
+        }
         let row = Iteration {
             k: self.k,
             tried,
