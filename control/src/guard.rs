@@ -64,7 +64,8 @@ impl Guard {
             self.mean_sq += alpha * (d * d - self.mean_sq);
         }
         self.last_u_sw = Some(u_sw_n);
-        if !(error_m.abs() <= self.limits.error_m) {
+        // Written so that a NaN error trips the guard too.
+        if error_m.is_nan() || error_m.abs() > self.limits.error_m {
             return Some(GuardTrip::Error(error_m));
         }
         let chatter = self.chatter_n();

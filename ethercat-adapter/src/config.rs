@@ -4,6 +4,8 @@
 use std::path::Path;
 
 use serde::Deserialize;
+
+use plant_emulator::adapter::{RealtimeSection, WatchdogSection};
 pub use servo_rt::config_error::ConfigError;
 
 use crate::cia402::SafeAction;
@@ -128,32 +130,6 @@ pub enum DcMode {
     /// DC SYNC0 at the loop period where the drive has a distributed clock: it latches its
     /// inputs and applies its outputs on the pulse, and our cycle starts on its edges.
     Sync0,
-}
-
-/// Command timeout, as the plant emulator's.
-#[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WatchdogSection {
-    /// Periods without a new command before the drive is taken safe.
-    pub command_timeout_cycles: u64,
-}
-
-impl Default for WatchdogSection {
-    fn default() -> Self {
-        Self {
-            command_timeout_cycles: 50,
-        }
-    }
-}
-
-/// Scheduling of the cyclic thread.
-#[derive(Debug, Clone, Copy, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RealtimeSection {
-    /// Core to pin to.
-    pub cpu: Option<usize>,
-    /// SCHED_FIFO priority 1-99 (none: SCHED_OTHER).
-    pub priority: Option<u8>,
 }
 
 /// The checked configuration.

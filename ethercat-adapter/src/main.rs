@@ -242,7 +242,7 @@ fn run(path: &std::path::Path) -> Result<(), String> {
             times
         })
     };
-    adapter::setup_realtime(f.realtime.cpu, f.realtime.priority);
+    adapter::setup_realtime(f.realtime);
     ipc_types::services::cleanup_and_count_alive("");
     let node = ipc_types::services::node(&format!("ethercat-adapter.{}", f.axis))
         .map_err(|e| e.to_string())?;

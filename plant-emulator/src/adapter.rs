@@ -557,12 +557,40 @@ pub fn run_and_join<H: Hardware, F: SampleFilter>(
     c
 }
 
+/// A plant side's `[watchdog]`: when commands stop.
+#[derive(Debug, Clone, Copy, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WatchdogSection {
+    /// Periods of wall time without the command of the current cycle after which the stage
+    /// gets the safe force (the emulator's zero, a drive's safe action).
+    pub command_timeout_cycles: u64,
+}
+
+impl Default for WatchdogSection {
+    fn default() -> Self {
+        Self {
+            command_timeout_cycles: 50,
+        }
+    }
+}
+
+/// A plant side's `[realtime]`: the scheduling of its cycle's thread (it stands in for
+/// hardware, or drives it, so it may run at SCHED_FIFO too).
+#[derive(Debug, Clone, Copy, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// Core to pin to.
+    pub cpu: Option<usize>,
+    /// SCHED_FIFO priority 1-99 (none: SCHED_OTHER).
+    pub priority: Option<u8>,
+}
+
 /// Makes the calling thread the cycle's thread (pinned, SCHED_FIFO as asked). A plant side
 /// runs on without what is refused, with one warning: the daemon's watchdog judges it.
-pub fn setup_realtime(cpu: Option<usize>, priority: Option<u8>) {
+pub fn setup_realtime(rt: RealtimeSection) {
     let rt = servo_rt::thread::setup_current(servo_rt::RtRequest {
-        cpu,
-        priority,
+        cpu: rt.cpu,
+        priority: rt.priority,
         prefault_stack_bytes: 0,
     });
     if !rt.ok() {

@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+
+use crate::adapter::{RealtimeSection, WatchdogSection};
 pub use servo_rt::config_error::ConfigError;
 
 /// The file as written.
@@ -131,23 +133,6 @@ pub struct StageSection {
     pub brake_when_safe: bool,
 }
 
-/// Command timeout.
-#[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WatchdogSection {
-    /// Cycles (periods of wall time) without the command of the current cycle after which
-    /// the plant gets zero force and the emulator clocks itself.
-    pub command_timeout_cycles: u64,
-}
-
-impl Default for WatchdogSection {
-    fn default() -> Self {
-        Self {
-            command_timeout_cycles: 50,
-        }
-    }
-}
-
 /// Lockstep (`--clock lockstep`): how to wait for the command of each sample. On its own
 /// clock the plant waits for nothing.
 #[derive(Debug, Clone, Copy, Deserialize)]
@@ -167,16 +152,6 @@ impl Default for PollSection {
             sleep_us: 10,
         }
     }
-}
-
-/// Scheduling: an emulator stands in for hardware, so it may run at SCHED_FIFO too.
-#[derive(Debug, Clone, Copy, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RealtimeSection {
-    /// Core to pin to.
-    pub cpu: Option<usize>,
-    /// SCHED_FIFO priority 1-99 (none: SCHED_OTHER).
-    pub priority: Option<u8>,
 }
 
 /// One injected fault.

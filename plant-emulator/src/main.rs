@@ -48,7 +48,7 @@ fn run(cli: &Cli) -> Result<(), String> {
     // The cycle never logs: its events go through a queue to a thread that does.
     let timeout_cycles = config.file.watchdog.command_timeout_cycles;
     let events = adapter::EventThread::spawn(stop, move |ev| log_event(ev, timeout_cycles));
-    adapter::setup_realtime(config.file.realtime.cpu, config.file.realtime.priority);
+    adapter::setup_realtime(config.file.realtime);
 
     ipc_types::services::cleanup_and_count_alive("");
     let node =

@@ -211,15 +211,15 @@ fn garbage_after_the_mcap_magic_is_not_a_recording_in_one_line_and_recover_write
 }
 
 /// Runs `recorder record` of `axis` with its `--out` on a fresh tmpfs of `size` in a mount
-/// namespace of its own (so the mount cannot outlive the test), until it stops by itself;
-/// returns its exit code, its stderr, and a copy of what the tmpfs held afterwards. With
-/// `full`, a one-byte file takes the tmpfs's every page before the recorder starts.
+/// namespace of its own (so the mount cannot outlive the test), until it fails (exit code
+/// 1); returns its last line, all its stderr, and a copy of what the tmpfs held afterwards.
+/// With `full`, a one-byte file takes the tmpfs's every page before the recorder starts.
 fn record_onto_tmpfs(
     axis: &str,
     dir: &Path,
     size: &str,
     full: bool,
-) -> (i32, String, Option<PathBuf>) {
+) -> (String, String, Option<PathBuf>) {
     let mnt = dir.join(format!("mnt-{size}"));
     let kept = dir.join(format!("kept-{size}.mcap"));
     let log = dir.join(format!("recorder-{size}.log"));
@@ -262,7 +262,10 @@ exit $rc"#;
     );
     assert_ne!(code, 91, "the filler did not fit on the {size} tmpfs");
     let err = std::fs::read_to_string(&log).unwrap_or_default();
-    (code, err, kept.exists().then_some(kept))
+    assert_eq!(code, 1, "{err}");
+    let line = err.trim().lines().last().unwrap_or_default().to_string();
+    eprintln!("{}{size} tmpfs: {line}", if full { "full " } else { "" });
+    (line, err, kept.exists().then_some(kept))
 }
 
 #[test]
@@ -275,10 +278,7 @@ fn a_full_disk_is_named_and_leaves_no_empty_file_and_a_valid_one_with_what_was_w
 
     // Room for a few chunks: the error names the cause and the file holds what reached the
     // disk, closed as a valid file that the Python reader reads too.
-    let (code, err, kept) = record_onto_tmpfs(&axis, &dir, "1m", false);
-    assert_eq!(code, 1, "{err}");
-    let line = err.trim().lines().last().unwrap_or_default().to_string();
-    eprintln!("1 MiB disk: {line}");
+    let (line, err, kept) = record_onto_tmpfs(&axis, &dir, "1m", false);
     assert!(
         line.starts_with("recorder: cannot write ")
             && line.contains("/run.mcap: No space left on device")
@@ -318,10 +318,7 @@ fn a_full_disk_is_named_and_leaves_no_empty_file_and_a_valid_one_with_what_was_w
     // No room for the header: nothing was recorded, so no file is left. (A disk with room for
     // the header alone is not this case: the daemon's identity, a metadata record, arrives
     // after the first messages and closes their chunk, which a few hundred bytes then hold.)
-    let (code, err, kept) = record_onto_tmpfs(&axis, &dir, "4k", true);
-    assert_eq!(code, 1, "{err}");
-    let line = err.trim().lines().last().unwrap_or_default().to_string();
-    eprintln!("full 4 KiB disk: {line}");
+    let (line, err, kept) = record_onto_tmpfs(&axis, &dir, "4k", true);
     assert!(
         line.contains("/run.mcap: No space left on device")
             && line.contains("nothing had been recorded, so ")

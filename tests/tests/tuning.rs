@@ -84,8 +84,11 @@ fn tune_over_ipc_in_lockstep_reaches_the_least_cost_from_each_start_of_fig5_and_
         );
         let rows = &live["iterations"];
         eprintln!(
-            "from {start}: best {} (first J {}, simulation {}), the grid's least {least:e}",
-            live["best"], rows[0]["cost"], sim["iterations"][0]["cost"]
+            "from {start}: best {} after {} experiments (first J {}, simulation {}), the grid's least {least:e}",
+            live["best"],
+            rows.as_array().map_or(0, Vec::len),
+            rows[0]["cost"],
+            sim["iterations"][0]["cost"]
         );
         assert!(all_or_converged(rows, 40), "{rows}");
         // With the law reset before each experiment, the experiment over IPC is the simulated

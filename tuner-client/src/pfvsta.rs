@@ -555,7 +555,7 @@ pub fn sweep(axis_name: &str, o: &Options, s: &SweepOptions) -> Result<(), Strin
     let path = crate::plot::Path {
         accepted: rows.iter().filter(accepted).map(point).collect(),
         rejected: rows.iter().filter(|r| !accepted(r)).map(point).collect(),
-        best: rows.iter().filter(accepted).last().map(point),
+        best: rows.iter().rfind(accepted).map(point),
     };
     let (bi, bj) = crate::sweep::argmin(&cost);
     let least = serde_json::json!({xp.name(): xs[bi], yp.name(): ys[bj], "cost": cost[bi][bj]});
@@ -606,7 +606,7 @@ pub fn sweep(axis_name: &str, o: &Options, s: &SweepOptions) -> Result<(), Strin
         yp.name(),
         ys[bj]
     );
-    if let Some(b) = rows.iter().filter(accepted).last() {
+    if let Some(b) = rows.iter().rfind(accepted) {
         println!(
             "tuning from the gains in force: best J = {:.4e} m² after {} experiments",
             b.cost,
