@@ -18,7 +18,7 @@ pub use wire_enum::UnknownValue;
 pub use services::{AxisPorts, IpcError, Topic};
 
 /// Version of the wire protocol: bumped whenever a message or a service's meaning changes.
-pub const PROTOCOL_VERSION: u32 = 8;
+pub const PROTOCOL_VERSION: u32 = 9;
 
 /// Longest axis name, bytes.
 pub const MAX_AXIS_LEN: usize = 32;
@@ -558,6 +558,33 @@ impl ControlRequest {
     }
 }
 
+wire_enum! {
+    /// Why the daemon refused a control request.
+    pub enum Refusal {
+        /// Accepted.
+        None = 0 => "none",
+        /// Enable: no good encoder sample at that cycle (a host stall, or no plant): worth
+        /// asking again.
+        NoSample = 1 => "no good encoder sample",
+        /// The axis is Faulted: reset first.
+        Faulted = 2 => "faulted",
+        /// A move, scan or excitation needs the axis Enabled.
+        NotEnabled = 3 => "not enabled",
+        /// A move, scan or excitation is in progress.
+        Busy = 4 => "busy",
+        /// The profile, the position limit or the excitation table cannot do what was asked
+        /// from where the axis is.
+        Unreachable = 5 => "unreachable",
+        /// A reset of an axis that is not Faulted.
+        NotFaulted = 6 => "not faulted",
+        /// The request itself is wrong (a target, profile, scan or excitation the daemon's
+        /// config does not allow, an unknown kind).
+        Invalid = 7 => "invalid request",
+        /// The loop did not take the request (its mailbox full, or not within 2 s).
+        LoopUnavailable = 8 => "loop unavailable",
+    }
+}
+
 /// The daemon's answer to a [`ControlRequest`].
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -572,8 +599,9 @@ pub struct ControlReply {
     pub accepted: u32,
     /// [`ServoState`] after the request.
     pub state: u32,
-    /// Padding, zero.
-    pub reserved: u32,
+    /// Why it was refused, a [`Refusal`] ([`Refusal::None`] if accepted): for a client that
+    /// acts on it; `message` says it to a person.
+    pub refusal: u32,
     /// For a move: the cycle at which it starts (`u64::MAX` otherwise).
     pub start_cycle: u64,
     /// What happened, NUL-padded text.

@@ -15,7 +15,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::{
     ControlReply, ControlRequest, FaultCause, GainsReply, GainsRequest, LawKind, LawMode,
-    PROTOCOL_VERSION, RequestKind, ServoState, StatusSample, put_str,
+    PROTOCOL_VERSION, Refusal, RequestKind, ServoState, StatusSample, put_str,
 };
 use tracing::{info, warn};
 
@@ -183,14 +183,14 @@ fn fault_text(shared: &Shared) -> String {
     }
 }
 
-fn reply(shared: &Shared, accepted: bool, start_cycle: u64, msg: &str) -> ControlReply {
+fn reply(shared: &Shared, refusal: Refusal, start_cycle: u64, msg: &str) -> ControlReply {
     let mut r = ControlReply {
         cycle: shared.tele.cycle.load(Ordering::Relaxed),
         timestamp_ns: servo_rt::now_ns(),
         protocol: PROTOCOL_VERSION,
-        accepted: accepted as u32,
+        accepted: (refusal == Refusal::None) as u32,
         state: shared.tele.state.load(Ordering::Relaxed),
-        reserved: 0,
+        refusal: refusal as u32,
         start_cycle,
         message: [0; 120],
     };
@@ -202,16 +202,16 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
     // The protocol version was checked when the client's port opened the service.
     let kind = match RequestKind::try_from(req.kind) {
         Ok(k) => k,
-        Err(e) => return reply(shared, false, u64::MAX, &e.to_string()),
+        Err(e) => return reply(shared, Refusal::Invalid, u64::MAX, &e.to_string()),
     };
     let loop_req = match kind {
-        RequestKind::Status => return reply(shared, true, u64::MAX, "ok"),
+        RequestKind::Status => return reply(shared, Refusal::None, u64::MAX, "ok"),
         RequestKind::Shutdown => {
             info!("shutdown requested");
             shared.stop.store(true, Ordering::Relaxed);
             return reply(
                 shared,
-                true,
+                Refusal::None,
                 u64::MAX,
                 "shutting down: safe command, then exit",
             );
@@ -224,7 +224,7 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
             if !(target.is_finite() && target.abs() <= id.position_limit_m) {
                 return reply(
                     shared,
-                    false,
+                    Refusal::Invalid,
                     u64::MAX,
                     &format!(
                         "move target {target} m is outside the position limit ±{} m",
@@ -238,13 +238,18 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
                 let known: Vec<&str> = id.profiles.keys().map(|s| s.as_str()).collect();
                 return reply(
                     shared,
-                    false,
+                    Refusal::Invalid,
                     u64::MAX,
                     &format!("unknown profile {name:?}; known: {}", known.join(", ")),
                 );
             };
             if let Err(e) = JerkLimitedMove::new(0.0, target, limits) {
-                return reply(shared, false, u64::MAX, &format!("move refused: {e}"));
+                return reply(
+                    shared,
+                    Refusal::Invalid,
+                    u64::MAX,
+                    &format!("move refused: {e}"),
+                );
             }
             LoopRequest::Move {
                 target_m: target,
@@ -263,7 +268,7 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
                 let known: Vec<&str> = id.scans.keys().map(|s| s.as_str()).collect();
                 return reply(
                     shared,
-                    false,
+                    Refusal::Invalid,
                     u64::MAX,
                     &match known.is_empty() {
                         true => "no scans in the daemon's config (add a [scans.NAME] table)".into(),
@@ -275,28 +280,29 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
         }
         RequestKind::Identify => match excite_request(req, shared, id) {
             Ok(r) => r,
-            Err(why) => {
+            Err((refusal, why)) => {
                 warn!("identification {why}");
-                return reply(shared, false, u64::MAX, &why);
+                return reply(shared, refusal, u64::MAX, &why);
             }
         },
     };
     let (ack, cycle) = match submit(shared, seq, loop_req) {
         Ok(r) => (r.ack, r.cycle),
-        Err(why) => return reply(shared, false, u64::MAX, why),
+        Err(why) => return reply(shared, Refusal::LoopUnavailable, u64::MAX, why),
     };
-    let (ok, msg) = match (ack, loop_req) {
-        (Ack::Done, LoopRequest::Enable) => (true, format!("enabled at cycle {cycle}")),
-        (Ack::Done, LoopRequest::Disable) => (true, format!("disabled at cycle {cycle}")),
-        (Ack::Done, LoopRequest::ResetFault) => {
-            (true, format!("fault reset at cycle {cycle}: disabled"))
-        }
+    let (refusal, msg) = match (ack, loop_req) {
+        (Ack::Done, LoopRequest::Enable) => (Refusal::None, format!("enabled at cycle {cycle}")),
+        (Ack::Done, LoopRequest::Disable) => (Refusal::None, format!("disabled at cycle {cycle}")),
+        (Ack::Done, LoopRequest::ResetFault) => (
+            Refusal::None,
+            format!("fault reset at cycle {cycle}: disabled"),
+        ),
         (Ack::Done, LoopRequest::Move { target_m, .. }) => (
-            true,
+            Refusal::None,
             format!("move to {target_m} m started at cycle {cycle}"),
         ),
         (Ack::Done, LoopRequest::Scan(scan)) => (
-            true,
+            Refusal::None,
             format!(
                 "scan of {} m, {} s, started at cycle {cycle}",
                 scan.stroke_m(),
@@ -310,41 +316,41 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
                 periods,
             },
         ) => (
-            true,
+            Refusal::None,
             format!(
                 "excitation of {periods} periods of {period_samples} samples started at cycle {cycle}"
             ),
         ),
         (Ack::MoveRefused, LoopRequest::Excite { .. }) => (
-            false,
+            Refusal::Unreachable,
             "refused: the period does not fit the loop's excitation table".into(),
         ),
         (Ack::Busy, LoopRequest::Excite { .. }) => (
-            false,
+            Refusal::Busy,
             "refused: the axis is not at rest (a move, scan or excitation is in progress)".into(),
         ),
         (Ack::MoveRefused, LoopRequest::Scan(_)) => (
-            false,
+            Refusal::Unreachable,
             "refused: the scan from the current setpoint would pass the position limit".into(),
         ),
         (Ack::NoSample, _) => (
-            false,
+            Refusal::NoSample,
             "refused: no good encoder sample (is the plant running?)".into(),
         ),
         (Ack::Faulted, _) => (
-            false,
+            Refusal::Faulted,
             format!("refused: faulted ({}); reset first", fault_text(shared)),
         ),
-        (Ack::NotEnabled, _) => (false, "refused: not enabled".into()),
+        (Ack::NotEnabled, _) => (Refusal::NotEnabled, "refused: not enabled".into()),
         (Ack::MoveRefused, _) => (
-            false,
+            Refusal::Unreachable,
             "refused: the profile cannot reach the target from the current setpoint".into(),
         ),
         (Ack::Busy, _) => (
-            false,
+            Refusal::Busy,
             "refused: a move, scan or excitation is in progress".into(),
         ),
-        (Ack::NotFaulted, _) => (false, "refused: not faulted".into()),
+        (Ack::NotFaulted, _) => (Refusal::NotFaulted, "refused: not faulted".into()),
         (Ack::NoGains | Ack::NoTrial, _)
         | (
             Ack::Done,
@@ -352,8 +358,12 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
             | LoopRequest::Renew(_)
             | LoopRequest::Release
             | LoopRequest::GetGains,
-        ) => (false, "gains go through the gains service".into()),
+        ) => (
+            Refusal::Invalid,
+            "gains go through the gains service".into(),
+        ),
     };
+    let ok = refusal == Refusal::None;
     if ok {
         info!("{msg}");
     }
@@ -366,7 +376,7 @@ fn handle(req: &ControlRequest, shared: &Shared, id: &Identity, seq: &mut u64) -
     } else {
         u64::MAX
     };
-    reply(shared, ok, start, &msg)
+    reply(shared, refusal, start, &msg)
 }
 
 /// An identification request checked against the envelope, its period written into the
@@ -375,11 +385,14 @@ fn excite_request(
     req: &ControlRequest,
     shared: &Shared,
     id: &Identity,
-) -> Result<LoopRequest, String> {
+) -> Result<LoopRequest, (Refusal, String)> {
     if loop_state(shared) != ServoState::Enabled {
-        return Err("refused: not enabled".into());
+        return Err((Refusal::NotEnabled, "refused: not enabled".into()));
     }
-    let ms = id.excitation.build(&req.excitation, 1.0 / id.rate_hz)?;
+    let ms = id
+        .excitation
+        .build(&req.excitation, 1.0 / id.rate_hz)
+        .map_err(|e| (Refusal::Invalid, e))?;
     shared.excitation.write(ms.table())?;
     info!(
         "identification: {} lines {}-{} Hz, peak {} N, crest factor {:.2}, {} periods of {} samples",

@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use control::ident::multisine::MAX_PERIOD_SAMPLES;
 use control::ident::{Multisine, MultisineSpec, Phases};
-use ipc_types::{ExcitationRequest, ExcitationSignal};
+use ipc_types::{ExcitationRequest, ExcitationSignal, Refusal};
 use serde::Deserialize;
 
 /// `[excitation]` of the daemon's config: the envelope of identification excitations.
@@ -130,15 +130,18 @@ impl ExcitationTable {
     }
 
     /// Writes a period; refused while the loop plays one or if it does not fit.
-    pub fn write(&self, period: &[f64]) -> Result<(), String> {
+    pub fn write(&self, period: &[f64]) -> Result<(), (Refusal, String)> {
         if self.busy() {
-            return Err("refused: an excitation is running".into());
+            return Err((Refusal::Busy, "refused: an excitation is running".into()));
         }
         if period.len() > self.values.len() {
-            return Err(format!(
-                "refused: a period of {} samples does not fit the daemon's table of {}",
-                period.len(),
-                self.values.len()
+            return Err((
+                Refusal::Unreachable,
+                format!(
+                    "refused: a period of {} samples does not fit the daemon's table of {}",
+                    period.len(),
+                    self.values.len()
+                ),
             ));
         }
         for (slot, v) in self.values.iter().zip(period) {

@@ -582,6 +582,37 @@ pub fn record_encoder(axis: &str) -> Recorder<EncoderSample> {
     })
 }
 
+/// A control request of `kind` (a move: to `target_m`) straight over the axis's control
+/// service: why the daemon refused it ([`ipc_types::Refusal::None`]: accepted), and its words.
+pub fn control_reply(
+    axis: &str,
+    kind: ipc_types::RequestKind,
+    target_m: f64,
+) -> (ipc_types::Refusal, String) {
+    let node = services::node(&format!("test-control.{axis}")).expect("node");
+    let client = ipc_types::AxisPorts::new(&node, axis)
+        .control()
+        .client()
+        .expect("control client");
+    let mut req = ipc_types::ControlRequest::new(kind);
+    req.target_m = target_m;
+    let pending = client.send_copy(req).expect("send");
+    let t0 = Instant::now();
+    let reply = loop {
+        if let Some(r) = pending.receive().expect("receive") {
+            break *r.payload();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "no reply to {kind:?}"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let why = ipc_types::Refusal::try_from(reply.refusal).expect("a refusal code");
+    assert_eq!(reply.accepted == 1, why == ipc_types::Refusal::None);
+    (why, ipc_types::get_str(&reply.message).to_string())
+}
+
 /// The newest command on the axis (None if no daemon ever created the channel).
 pub fn current_command(axis: &str) -> Option<ipc_types::ActuatorCommand> {
     let node = services::node(&format!("test-command.{axis}")).ok()?;

@@ -3,7 +3,9 @@
 
 use std::time::Duration;
 
-use ipc_types::{PROTOCOL_VERSION, ServoState, command_flags, encoder_flags, trace_flags};
+use ipc_types::{
+    PROTOCOL_VERSION, Refusal, RequestKind, ServoState, command_flags, encoder_flags, trace_flags,
+};
 use servo_tests::*;
 
 const SECS: fn(u64) -> Duration = Duration::from_secs;
@@ -69,14 +71,26 @@ fn kill_emulator_faults_daemon_within_watchdog_and_reset_recovers() {
         "cycles without a sample before the fault"
     );
 
-    // A restarted emulator and a reset bring it back.
+    // Each refusal says why in a code a client acts on, besides the words: a reset, and
+    // without a plant no enable.
+    let refused = |kind, target_m| control_reply(&axis, kind, target_m);
+    assert_eq!(refused(RequestKind::Enable, 0.0).0, Refusal::Faulted);
+    let (why, msg) = refused(RequestKind::ResetFault, 0.0);
+    assert_eq!(why, Refusal::None, "{msg}");
+    assert!(msg.contains("fault reset"), "{msg}");
+    assert_eq!(refused(RequestKind::ResetFault, 0.0).0, Refusal::NotFaulted);
+    assert_eq!(refused(RequestKind::Move, 0.01).0, Refusal::NotEnabled);
+    assert_eq!(refused(RequestKind::Move, 1e3).0, Refusal::Invalid);
+    let (why, msg) = refused(RequestKind::Enable, 0.0);
+    assert_eq!(why, Refusal::NoSample, "{msg}");
+
+    // A restarted emulator brings it back.
     let pcfg = dir.join("plant.toml");
     let _plant2 = Proc::start(
         "plant-emulator",
         &["--config", pcfg.to_str().unwrap()],
         dir.join("plant2.log"),
     );
-    assert!(command_ok(&axis, &["reset"]).contains("fault reset"));
     command_ok(&axis, &["enable"]);
     let st = wait_status(&axis, SECS(5), "enabled again", |s| s["state"] == "enabled");
     assert_eq!(st["fault_active"], false);

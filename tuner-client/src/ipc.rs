@@ -52,6 +52,23 @@ impl Axis {
         profile: Option<&str>,
         pump: &mut dyn FnMut() -> Result<(), String>,
     ) -> Result<(String, u64), String> {
+        let r = self.command_reply(kind, target_m, profile, pump)?;
+        let msg = reason(&r.message);
+        if r.accepted == 1 {
+            Ok((msg, r.start_cycle))
+        } else {
+            Err(msg)
+        }
+    }
+
+    /// A control request's reply, refused or not (its [`ipc_types::Refusal`] says why).
+    pub fn command_reply(
+        &self,
+        kind: RequestKind,
+        target_m: f64,
+        profile: Option<&str>,
+        pump: &mut dyn FnMut() -> Result<(), String>,
+    ) -> Result<ControlReply, String> {
         let mut req = ControlRequest::new(kind);
         req.timestamp_ns = servo_rt::now_ns();
         req.target_m = target_m;
@@ -61,13 +78,7 @@ impl Axis {
             }
             put_str(&mut req.profile, p);
         }
-        let r = call(&self.control, req, &self.name, pump)?;
-        let msg = reason(&r.message);
-        if r.accepted == 1 {
-            Ok((msg, r.start_cycle))
-        } else {
-            Err(msg)
-        }
+        call(&self.control, req, &self.name, pump)
     }
 
     /// Starts an identification excitation ([`RequestKind::Identify`]); the daemon's message

@@ -6,7 +6,7 @@
 use std::time::{Duration, Instant};
 
 use ipc_types::{
-    GainsOp, GainsReply, GainsRequest, ParamSet, RequestKind, RevertCause, TraceSample,
+    GainsOp, GainsReply, GainsRequest, ParamSet, Refusal, RequestKind, RevertCause, TraceSample,
 };
 
 use crate::experiment::CutError;
@@ -77,12 +77,13 @@ impl Trials {
         let t0 = Instant::now();
         loop {
             let tap = &mut self.tap;
-            match self.axis.command(kind, 0.0, None, &mut || tap.pump()) {
-                Ok(_) => return Ok(()),
-                Err(e) if e.contains("no good encoder sample") && t0.elapsed() < RETRY.0 => {
-                    std::thread::sleep(RETRY.1);
-                }
-                Err(e) => return Err(format!("{kind:?} refused: {e}")),
+            let r = self
+                .axis
+                .command_reply(kind, 0.0, None, &mut || tap.pump())?;
+            match Refusal::try_from(r.refusal) {
+                Ok(Refusal::None) => return Ok(()),
+                Ok(Refusal::NoSample) if t0.elapsed() < RETRY.0 => std::thread::sleep(RETRY.1),
+                _ => return Err(format!("{kind:?} refused: {}", reason(&r.message))),
             }
         }
     }
