@@ -596,6 +596,9 @@ impl Servo {
             let ack = request.map(|r| (self.handle(r, 0, false, f64::NAN), 0));
             return (None, ack);
         };
+        // The cycles the loop never saw came before this boundary: they ran (and are traced)
+        // with the state and gains in force then, not with what this cycle's request brings.
+        self.catch_up(&r);
         let ack = request.map(|req| (self.handle(req, r.cycle, r.good, r.y), r.cycle));
         self.end_trial_if_due(now_ns, r.cycle);
         let (sp, mut flags) = self.reference(r.cycle, now_ns, stream, verdict);
@@ -742,7 +745,6 @@ impl Servo {
         if self.state == ServoState::Enabled {
             if r.good {
                 self.bad_run = 0;
-                self.catch_up(r);
                 out = self.law.step(sp, r.y);
                 self.last_y = r.y;
                 // The excitation is added at the plant input, outside the law: the command
@@ -802,7 +804,8 @@ impl Servo {
     /// were never sent: each is traced (flagged `MISSED`) with the command the plant held.
     fn catch_up(&mut self, r: &Reading) {
         self.missed.clear();
-        if r.skipped == 0 || !self.last_y.is_finite() {
+        let running = self.state == ServoState::Enabled && r.good && r.drive_fault.is_none();
+        if !running || r.skipped == 0 || !self.last_y.is_finite() {
             return;
         }
         let first = r.cycle - r.skipped;
@@ -1655,6 +1658,40 @@ mod tests {
             .command
             .force_n;
         assert_eq!(ua.to_bits(), ub.to_bits(), "{ua} {ub}");
+    }
+
+    #[test]
+    fn the_missed_cycles_before_a_gains_change_ran_with_the_gains_before_it() {
+        let (mut a, mut b) = (servo(), servo());
+        for s in [&mut a, &mut b] {
+            step(s, sample_at(0, 0.0), Some(LoopRequest::Enable));
+            step(s, sample_at(1, 1e-6), None);
+        }
+        // `a` never sees cycles 2-4, and its gains change comes with cycle 5's sample; `b`
+        // sees them all on the same line and gets the change at cycle 5 too.
+        let (y1, y5) = (1e-6, 9e-6);
+        let mut seen = Vec::new();
+        for j in 0..3u64 {
+            let y = y1 + (y5 - y1) * (j + 1) as f64 / 4.0;
+            seen.push(step(&mut b, sample_at(2 + j, y), None).0.unwrap().trace);
+        }
+        let g = gains(100.0, 0.005);
+        let ta = step(&mut a, sample_at(5, y5), commit(g, 1))
+            .0
+            .unwrap()
+            .trace;
+        let missed: Vec<TraceSample> = a.take_missed().collect();
+        assert_eq!(missed.len(), 3);
+        for (m, s) in missed.iter().zip(&seen) {
+            assert_eq!((m.cycle, m.gains_version), (s.cycle, 0));
+            assert_eq!(m.sliding.to_bits(), s.sliding.to_bits());
+        }
+        let tb = step(&mut b, sample_at(5, y5), commit(g, 1))
+            .0
+            .unwrap()
+            .trace;
+        assert_eq!((ta.gains_version, tb.gains_version), (1, 1));
+        assert_eq!(ta.u_n.to_bits(), tb.u_n.to_bits(), "{} {}", ta.u_n, tb.u_n);
     }
 
     #[test]
