@@ -716,32 +716,22 @@ mod tests {
     #[test]
     fn a_pause_of_the_plant_is_on_its_grid_from_the_first_whole_period_past_the_limit() {
         let t = 3_838_512_442_584;
-        // CI's case: six periods slept through (1.2 ms > 1 ms), taken as paused time.
-        assert!(on_the_plants_grid(
-            &at(1021, t),
-            &at(1022, t + 1_200_000),
-            200_000
-        ));
-        assert!(on_the_plants_grid(
-            &at(1021, t),
-            &at(1025, t + 800_000),
-            200_000
-        ));
-        // Off the grid: not a whole number of periods, or a pause no longer than the limit.
-        assert!(!on_the_plants_grid(
-            &at(1021, t),
-            &at(1022, t + 1_300_000),
-            200_000
-        ));
-        assert!(!on_the_plants_grid(
-            &at(1021, t),
-            &at(1022, t + 1_000_000),
-            200_000
-        ));
-        assert!(!on_the_plants_grid(
-            &at(1021, t),
-            &at(1022, t + 210_000),
-            200_000
-        ));
+        // (cycle after 1021, ns after it, on the grid): CI's case first, six periods slept
+        // through (1.2 ms > 1 ms) and taken as paused time; then four cycles in four periods;
+        // then off the grid: not a whole number of periods, or a pause no longer than the
+        // limit.
+        for (cycle, dt, on) in [
+            (1022, 1_200_000, true),
+            (1025, 800_000, true),
+            (1022, 1_300_000, false),
+            (1022, 1_000_000, false),
+            (1022, 210_000, false),
+        ] {
+            assert_eq!(
+                on_the_plants_grid(&at(1021, t), &at(cycle, t + dt), 200_000),
+                on,
+                "cycle {cycle} {dt} ns after 1021"
+            );
+        }
     }
 }

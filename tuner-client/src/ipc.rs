@@ -52,13 +52,7 @@ impl Axis {
         profile: Option<&str>,
         pump: &mut dyn FnMut() -> Result<(), String>,
     ) -> Result<(String, u64), String> {
-        let r = self.command_reply(kind, target_m, profile, pump)?;
-        let msg = reason(&r.message);
-        if r.accepted == 1 {
-            Ok((msg, r.start_cycle))
-        } else {
-            Err(msg)
-        }
+        started(self.command_reply(kind, target_m, profile, pump)?)
     }
 
     /// A control request's reply, refused or not (its [`ipc_types::Refusal`] says why).
@@ -91,13 +85,7 @@ impl Axis {
         let mut req = ControlRequest::new(RequestKind::Identify);
         req.timestamp_ns = servo_rt::now_ns();
         req.excitation = excitation;
-        let r = call(&self.control, req, &self.name, pump)?;
-        let msg = reason(&r.message);
-        if r.accepted == 1 {
-            Ok((msg, r.start_cycle))
-        } else {
-            Err(msg)
-        }
+        started(call(&self.control, req, &self.name, pump)?)
     }
 
     /// A gains request; `Err` with the daemon's reason if refused.
@@ -185,6 +173,16 @@ impl Axis {
     /// A subscriber to the trace stream.
     pub fn trace(&self) -> Result<Subscriber<ipc::Service, TraceSample, ()>, String> {
         self.ports().trace().subscriber().map_err(|e| e.to_string())
+    }
+}
+
+/// A control reply as the daemon's message and the cycle the request starts; `Err` with the
+/// daemon's reason if refused.
+fn started(r: ControlReply) -> Result<(String, u64), String> {
+    let msg = reason(&r.message);
+    match r.accepted {
+        1 => Ok((msg, r.start_cycle)),
+        _ => Err(msg),
     }
 }
 
